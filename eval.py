@@ -1,11 +1,120 @@
-"""Evaluation entry point: `python eval.py RUN [--data DIR] [--report] [--tracks FILE]`.
+"""Evaluation entry point: `python eval.py RUN [--data DIR] [--split S] [--per-episode]`.
 
-Not built yet: it evaluates checkpoints that `train.py` will write (issues 3, 4 and 7). Until
-then this says so and exits with status 2.
+RUN is a `train.py --task modes` run (or a compare-modes run: each mode's estimator on its
+own data). Prints and writes MAE / RMSE on phi; by default on the test split of the data the
+run was trained on, or on all of another dataset given with --data. `--per-episode` adds
+phi and E [Pa], true and estimated, for every episode (printed, and a CSV beside the JSON).
+Bad input gets one line on stderr and exit status 2.
 """
 
+from __future__ import annotations
+
+import argparse
+import json
+import os
 import sys
 
+from mjx_dlo.cli import UsageError, _Parser
+from mjx_dlo.errors import InputError
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python eval.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", help="run directory of train.py")
+    p.add_argument("--data", help="dataset directory (default: the run's own)")
+    p.add_argument("--split", choices=("test", "val", "train", "all"),
+                   help="episodes to evaluate (default: test for the run's own data, all for other data)")
+    p.add_argument("--per-episode", action="store_true", help="phi and E per episode")
+    p.add_argument("--out", help="JSON to write (default RUN/eval.json)")
+    return p
+
+
+def evaluate_modes_run(run: str, data_dir: str | None, split: str | None, per_episode: bool) -> dict:
+    import numpy as np
+
+    from mjx_dlo import data as datasets
+    from mjx_dlo import supervised
+    from mjx_dlo.config import stiffness_from_phi
+
+    loaded = supervised.load_run(run)
+    spec = loaded["spec"]
+    own = data_dir is None or os.path.abspath(data_dir) == spec["data"]
+    dataset = datasets.load(spec["data"] if own else data_dir, spec["episodes"] if own else None)
+    if own and dataset.meta["identity"] != spec["data_identity"]:
+        raise InputError(f"the dataset at {spec['data']} changed since {run} was trained on it")
+    split = split or ("test" if own else "all")
+    if split == "all":
+        index = np.arange(len(dataset))
+    else:
+        if not own:
+            raise InputError("--split other than all needs the run's own dataset (its split is seeded by the run)")
+        index = datasets.split(len(dataset), spec["train"]["seed"])[split]
+    subset = dataset.take(index)
+    pred = supervised.predict(loaded["model"], loaded["variables"], loaded["norm"], subset.features)
+    scores = supervised.errors_of(pred, subset.phi)
+    result = {"run": run, "data": os.path.abspath(data_dir or spec["data"]), "split": split,
+              "trained_mode": spec["mode"], "data_mode": dataset.meta["mode"],
+              "mae": scores["mae"], "rmse": scores["rmse"], "n": scores["n"]}
+    if per_episode:
+        result["episodes"] = [
+            {"episode": int(e), "phi": float(p), "phi_pred": float(q), "stiffness": float(s),
+             "stiffness_pred": float(stiffness_from_phi(float(q)))}
+            for e, p, q, s in zip(subset.episode, subset.phi, pred, subset.stiffness, strict=True)]
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parser().parse_args(argv)
+        if not os.path.isdir(args.run):
+            raise UsageError(f"{args.run} is not a run directory")
+        spec_path = os.path.join(args.run, "run.json")
+        task = None
+        if os.path.exists(spec_path):
+            try:
+                with open(spec_path) as f:
+                    task = json.load(f).get("task")
+            except (OSError, json.JSONDecodeError, AttributeError):
+                raise UsageError(f"{spec_path} is not a run description") from None
+        if task == "compare-modes":
+            if args.data:
+                raise UsageError("--data applies to one mode's run: give RUN/modeN")
+            runs = sorted(d for d in os.listdir(args.run) if d.startswith("mode"))
+            results = {d: evaluate_modes_run(os.path.join(args.run, d), None, args.split, args.per_episode)
+                       for d in runs}
+        else:
+            results = {"": evaluate_modes_run(args.run, args.data, args.split, args.per_episode)}
+        out = args.out or os.path.join(args.run, "eval.json")
+        if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
+            raise UsageError(f"output directory of {out} does not exist")
+    except (UsageError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for name, r in results.items():
+        label = f"{name}: " if name else ""
+        print(f"{label}{r['split']} split of {r['data']} (mode {r['data_mode']}, n={r['n']}): "
+              f"MAE {r['mae']:.5f}  RMSE {r['rmse']:.5f}")
+        if args.per_episode:
+            print(f"{'episode':>8} {'phi':>8} {'phi_pred':>8} {'E [Pa]':>11} {'E_pred [Pa]':>11}")
+            for e in r["episodes"]:
+                print(f"{e['episode']:>8} {e['phi']:8.4f} {e['phi_pred']:8.4f} {e['stiffness']:11.4g} "
+                      f"{e['stiffness_pred']:11.4g}")
+    from mjx_dlo.data import _atomic_json
+
+    _atomic_json(out, results if len(results) > 1 else results[""])
+    if args.per_episode:
+        import csv
+
+        csv_path = os.path.splitext(out)[0] + "_episodes.csv"
+        with open(csv_path + ".tmp", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["run", "episode", "phi", "phi_pred", "stiffness_pa", "stiffness_pred_pa"])
+            for name, r in results.items():
+                for e in r["episodes"]:
+                    w.writerow([name, e["episode"], e["phi"], e["phi_pred"], e["stiffness"], e["stiffness_pred"]])
+        os.replace(csv_path + ".tmp", csv_path)
+    return 0
+
+
 if __name__ == "__main__":
-    print("error: evaluation is not implemented yet (needs train.py's checkpoints: issues 3, 4, 7)", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(main())

@@ -1,12 +1,87 @@
-"""Training entry point: `python train.py --task modes|compare-modes ...` and
-`python train.py --envs 256` (active perception).
+"""Training entry point.
 
-Not built yet: the estimator training (issue 3) and the PPO loop (issue 4) land here. Until
-then this says so and exits with status 2 rather than pretending to train.
+    python train.py --task modes --data DIR --out RUN      one 1D CNN on one mode's dataset
+    python train.py --task compare-modes --episodes N --out RUN [--sizes 250,500,...]
+                                                           the paper's Sec. III-A, one command
+    python train.py --envs 256 ...                         active perception (PPO): issue 4,
+                                                           not built yet (says so, exit 2)
+
+Bad input gets one line on stderr and exit status 2.
 """
 
+from __future__ import annotations
+
+import argparse
+import json
 import sys
 
+from mjx_dlo.cli import UsageError, _Parser, _positive
+from mjx_dlo.errors import InputError
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sizes {text!r} is not a comma-separated list of integers") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"--sizes {text!r} needs positive integers")
+    return tuple(sorted(set(sizes)))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", choices=("modes", "compare-modes", "active"), default="active")
+    p.add_argument("--out", help="run directory to write")
+    p.add_argument("--data", help="dataset directory (--task modes)")
+    p.add_argument("--episodes", type=_positive(int), help="episodes per mode (--task compare-modes)")
+    p.add_argument("--sizes", type=_sizes, default=(), help="training-set sizes for learning curves, e.g. 250,500,1000")
+    p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
+    p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
+    p.add_argument("--envs", type=_positive(int), default=256, help="parallel simulated episodes")
+    p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
+    p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
+    p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
+    p.add_argument("--batch-size", type=_positive(int), default=64)
+    p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size")
+    p.add_argument("--seed", type=int, default=0, help="split, initial weights and minibatch order")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run of another config")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parser().parse_args(argv)
+        if args.task == "active":
+            raise UsageError("active-perception training (PPO) is not implemented yet (issue 4); "
+                             "use --task modes or --task compare-modes")
+        if not args.out:
+            raise UsageError("--out RUN is required")
+        from mjx_dlo.supervised import TrainConfig
+
+        config = TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
+                             seed=args.seed)
+        if args.task == "modes":
+            if not args.data:
+                raise UsageError("--task modes needs --data DIR (a dataset of `python -m mjx_dlo generate`)")
+            from mjx_dlo.supervised import train_run
+
+            result = train_run(args.data, args.out, config, overwrite=args.overwrite, quiet=args.quiet)
+        else:
+            if not args.episodes:
+                raise UsageError("--task compare-modes needs --episodes N")
+            from mjx_dlo.compare import compare_modes
+
+            result = compare_modes(args.out, args.episodes, config, impl=args.impl, envs=args.envs,
+                                   data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
+                                   quiet=args.quiet, overwrite=args.overwrite)
+    except (UsageError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
 if __name__ == "__main__":
-    print("error: training is not implemented yet (datasets and estimator: issue 3; PPO: issue 4)", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(main())

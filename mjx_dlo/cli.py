@@ -1,4 +1,4 @@
-"""`python -m mjx_dlo COMMAND`: simulate, export-scene, bench.
+"""`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench.
 
 Bad input gets one line on stderr and exit status 2, and leaves no output file behind.
 """
@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, phi_from_stiffness
+from mjx_dlo.errors import InputError
 
 
 class UsageError(Exception):
@@ -104,6 +105,19 @@ def parser() -> argparse.ArgumentParser:
     exp.add_argument("--stiffness", type=_stiffness, required=True)
     exp.add_argument("--out", required=True, help="output .xml")
 
+    gen = sub.add_parser("generate", help="a dataset of scripted episodes of one mode (sharded npz + meta.json)")
+    gen.add_argument("--mode", type=_mode, required=True, help="probing mode 1, 2 or 3")
+    gen.add_argument("--episodes", type=_positive(int), required=True, help="valid episodes to store")
+    gen.add_argument("--seed", type=int, default=0, help="root of the per-episode jax.random keys")
+    gen.add_argument("--out", required=True, help="dataset directory (created; an existing one is continued)")
+    gen.add_argument("--envs", type=_positive(int), default=256, help="episodes simulated in parallel (a shard each)")
+    gen.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto",
+                     help="auto: warp on a GPU, else jax; native: C MuJoCo, one episode at a time")
+    gen.add_argument("--max-slip-mm", type=_positive(float), default=5.0,
+                     help="an episode whose grasped point slips more than this [mm] is rejected")
+    gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+
     bench = sub.add_parser("bench", help="throughput benchmark (not a test)")
     bench.add_argument("--envs", type=_positive(int), default=64, help="parallel environments")
     bench.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto")
@@ -179,6 +193,17 @@ def export_scene(args) -> dict:
     return {"out": out, "mode": args.mode, "stiffness": args.stiffness}
 
 
+def generate(args) -> dict:
+    from mjx_dlo import data
+    from mjx_dlo.sim import resolve_impl
+
+    impl = args.impl if args.impl == "native" else resolve_impl(args.impl)
+    gen = data.Generation(mode=args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3)
+    meta = data.generate(args.out, gen, args.episodes, envs=args.envs, overwrite=args.overwrite, quiet=args.quiet)
+    return {k: meta[k] for k in ("mode", "episodes", "attempted", "rejected", "rejected_by_reason", "impl",
+                                 "episodes_per_s")} | {"out": args.out}
+
+
 def bench(args) -> dict:
     import jax
     import jax.numpy as jnp
@@ -219,14 +244,13 @@ def bench(args) -> dict:
     }
 
 
-COMMANDS = {"simulate": simulate, "export-scene": export_scene, "bench": bench}
-
+COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench}
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         result = COMMANDS[args.command](args)
-    except UsageError as e:
+    except (UsageError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(result))

@@ -57,3 +57,47 @@ def mjx_short(short_plan):
 
     sim = Simulator(impl="jax", probe=SHORT_PROBE)
     return sim, sim.rollout(np.array([E_LO, E_HI]), **short_plan)
+
+
+# -- datasets without physics (for the data pipeline and the estimator) --------------------
+def synthetic_rollout(mode: int, broken: dict | None = None):
+    """A stand-in for the simulator: features a smooth, learnable function of log E (not
+    physics), with the grasped node following the TCP exactly. `broken` maps a stiffness
+    test (E -> bool) to 'nan' or 'slip' to inject faults."""
+    from mjx_dlo import probes
+    from mjx_dlo.config import PROBE
+
+    grasp = 3 * (probes.mode(mode).grasp_vertex // 2)
+
+    def run(stiffness):
+        n, steps = len(stiffness), PROBE.steps
+        t = np.linspace(0.0, 1.0, steps)[None, :, None]
+        phi = (np.log10(stiffness)[:, None, None] - 4.0) / 2.0
+        along = np.linspace(-1.0, 1.0, 75)[None, None, :]
+        features = 0.01 * t * np.cos(3.0 * along * (1.0 + phi)) * (1.0 + 0.2 * mode)
+        state = np.zeros((n, steps, 22))
+        state[:, :, 14:17] = features[:, :, grasp:grasp + 3]
+        for test, kind in (broken or {}).items():
+            hit = np.array([test(e) for e in stiffness])
+            if kind == "nan":
+                features[hit, 40] = np.nan
+            else:
+                state[hit, 40:, 14] += 0.02  # the TCP runs 2 cm away from the grasped node
+        return {"features": features.astype(np.float32), "state": state.astype(np.float32),
+                "action": np.zeros((n, steps, 4), np.float32), "nodes0": np.zeros((n, 25, 3), np.float32)}
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def synthetic_data(tmp_path_factory):
+    """{mode: dataset dir} of 60 synthetic episodes each (impl labelled 'jax', as on CPU)."""
+    from mjx_dlo import data
+
+    root = tmp_path_factory.mktemp("synthetic")
+    dirs = {}
+    for mode in (1, 2, 3):
+        dirs[mode] = str(root / f"mode{mode}")
+        data.generate(dirs[mode], data.Generation(mode=mode, impl="jax"), 60, envs=32, quiet=True,
+                      rollout=synthetic_rollout(mode))
+    return dirs

@@ -1,0 +1,149 @@
+"""`python train.py --task compare-modes`: the paper's Sec. III-A from one command.
+
+Generates (or reuses) a dataset per probing mode, trains one 1D CNN per mode on the same
+80/10/10 split sizes, and writes summary.json, summary.md (ours beside the paper's) and
+fig2.png. With `sizes`, it also trains on nested random subsets of each training split
+(validation and test unchanged) and writes sizes.json and sizes.png: test MAE against the
+number of training episodes. Every finished piece is kept, so a killed run continues where
+it stopped when the same command is run again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import numpy as np
+
+from mjx_dlo import data as datasets
+from mjx_dlo import supervised
+from mjx_dlo.config import MODES
+from mjx_dlo.errors import DataError, RunError
+from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison
+
+
+def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
+                  data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
+                  quiet: bool = False, overwrite: bool = False, modes: tuple[int, ...] = MODES) -> dict:
+    from mjx_dlo.sim import resolve_impl
+
+    impl = impl if impl == "native" else resolve_impl(impl)
+    n_train_max = len(datasets.split(episodes, config.seed)["train"])
+    bad = [n for n in sizes if n > n_train_max or n < config.batch_size]
+    if bad:
+        raise DataError(f"--sizes {','.join(map(str, bad))}: each size must lie in "
+                        f"[{config.batch_size} (batch size), {n_train_max} (training split)]")
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent):
+        raise RunError(f"output directory {parent} does not exist")
+    spec = {"schema": supervised.RUN_SCHEMA, "task": "compare-modes", "episodes": episodes, "modes": list(modes),
+            "impl": impl, "data_seed": data_seed, "train": dataclasses.asdict(config)}
+    spec_path = os.path.join(out, "run.json")
+    if os.path.isdir(out) and os.listdir(out) and not overwrite:
+        if not os.path.exists(spec_path):
+            raise RunError(f"{out} is not empty and is not a compare-modes run; choose another --out")
+        old = supervised._read_json(spec_path)
+        if old != json.loads(json.dumps(spec)):
+            raise RunError(f"{out} holds a compare-modes run of another config "
+                                      f"({datasets._difference(old, json.loads(json.dumps(spec)))}); use --overwrite")
+    os.makedirs(out, exist_ok=True)
+    datasets._atomic_json(spec_path, spec)
+    data_root = data_root or os.path.join(out, "data")
+    os.makedirs(data_root, exist_ok=True)
+    # Wall time per stage, summed over the invocations of a resumed run.
+    timings_path = os.path.join(out, "timings.json")
+    timings: dict[str, float] = supervised._read_json(timings_path) if os.path.exists(timings_path) else {}
+
+    def clock(stage: str, t0: float) -> None:
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
+
+    # 1. One dataset per mode (generation continues where a killed run stopped).
+    data_dirs = {}
+    for m in modes:
+        data_dirs[m] = os.path.join(data_root, f"mode{m}")
+        t0 = time.perf_counter()
+        meta = datasets.generate(data_dirs[m], datasets.Generation(mode=m, seed=data_seed, impl=impl), episodes,
+                                 envs=envs, quiet=quiet)
+        clock(f"generate_mode{m}_s", t0)
+        timings[f"rejected_mode{m}"] = meta["rejected"]
+
+    # 2. One estimator per mode; all share one compiled training loop (same shapes).
+    trainer = supervised.Trainer(config)
+    results, errors = {}, {}
+    loaded = {m: datasets.load(data_dirs[m], episodes) for m in modes}
+    for m in modes:
+        run = os.path.join(out, f"mode{m}")
+        t0 = time.perf_counter()
+        metrics = supervised.train_run(data_dirs[m], run, config, trainer=trainer, dataset=loaded[m], quiet=quiet,
+                                       overwrite=overwrite)
+        clock(f"train_mode{m}_s", t0)
+        results[m] = metrics
+        with np.load(os.path.join(run, "test_predictions.npz")) as z:
+            errors[m] = z["phi_pred"] - z["phi"]
+
+    write_summary(out, results, errors, {}, episodes, impl, timings)
+
+    # 3. Learning curves on nested subsets of each training split.
+    t0 = time.perf_counter()
+    curves: dict[int, list[tuple[int, float]]] = {}
+    if sizes:
+        os.makedirs(os.path.join(out, "sizes"), exist_ok=True)
+    for m in modes:
+        for n in sizes:
+            metrics = supervised.train_run(data_dirs[m], os.path.join(out, "sizes", f"mode{m}-n{n}"), config,
+                                           n_train=n, trainer=trainer, dataset=loaded[m], quiet=quiet,
+                                           figures=False, overwrite=overwrite)
+            curves.setdefault(m, []).append((n, metrics["test_mae"]))
+    if sizes:
+        clock("train_sizes_s", t0)
+    return write_summary(out, results, errors, curves, episodes, impl, timings)
+
+
+def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict:
+    """summary.json, summary.md, fig2.png (and sizes.json, sizes.png) from finished runs."""
+    modes = sorted(results)
+    summary = {str(m): {"mae": results[m]["test_mae"], "rmse": results[m]["test_rmse"], "n": results[m]["n_test"],
+                        "n_train": results[m]["n_train"], "best_epoch": results[m]["best_epoch"],
+                        "paper_mae": PAPER_MAE.get(m)} for m in modes}
+    datasets._atomic_json(os.path.join(out, "summary.json"), summary)
+    mode_comparison(errors, os.path.join(out, "fig2.png"))
+    if curves:
+        datasets._atomic_json(os.path.join(out, "sizes.json"),
+                              {str(m): [{"n_train": n, "test_mae": mae} for n, mae in curves[m]] for m in modes})
+        learning_curves(curves, os.path.join(out, "sizes.png"))
+    _write_markdown(os.path.join(out, "summary.md"), summary, results, curves, episodes, impl, timings)
+    datasets._atomic_json(os.path.join(out, "timings.json"), timings)
+    return summary
+
+
+def _write_markdown(path, summary, results, curves, episodes, impl, timings) -> None:
+    order = sorted(summary, key=lambda m: summary[m]["mae"])
+    paper_order = sorted(PAPER_MAE, key=PAPER_MAE.get)
+    lines = [
+        f"# Probing-mode comparison ({episodes} episodes per mode, {impl} physics)", "",
+        "| mode | test MAE (ours) | test RMSE (ours) | test MAE (paper) | n test | n train | best epoch |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for m, s in summary.items():
+        paper = f"{s['paper_mae']:.4f}" if s["paper_mae"] is not None else "-"
+        lines.append(f"| {m} | {s['mae']:.4f} | {s['rmse']:.4f} | {paper} | {s['n']} | {s['n_train']} | "
+                     f"{s['best_epoch']} |")
+    lines += ["", f"Ordering by MAE, ours: {' < '.join('Mode ' + m for m in order)}; "
+                  f"paper: {' < '.join(f'Mode {m}' for m in paper_order)}.", ""]
+    if curves:
+        lines += ["## Test MAE against training episodes", "",
+                  "| n train | " + " | ".join(f"Mode {m}" for m in sorted(curves)) + " |",
+                  "| --- |" + " --- |" * len(curves)]
+        sizes = sorted({n for c in curves.values() for n, _ in c})
+        for n in sizes:
+            row = [f"{dict(curves[m]).get(n, float('nan')):.4f}" for m in sorted(curves)]
+            lines.append(f"| {n} | " + " | ".join(row) + " |")
+        lines.append("")
+    lines += ["## Wall time", "", "| stage | seconds |", "| --- | --- |"]
+    lines += [f"| {k.removesuffix('_s')} | {v:.1f} |" for k, v in timings.items() if k.endswith("_s")]
+    lines.append("")
+    with open(path + ".tmp", "w") as f:
+        f.write("\n".join(lines))
+    os.replace(path + ".tmp", path)

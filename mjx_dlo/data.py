@@ -1,0 +1,445 @@
+"""Datasets of scripted probing episodes: batched generation, sharded `.npz`, load and split.
+
+A dataset directory holds `meta.json` and shards `shard-FFFFFFF.npz`, one per batch, named by
+the first episode id of the batch. Episode `i` of a dataset always has the stiffness drawn
+from `jax.random.fold_in(jax.random.key(seed), i)`, log-uniform in [E_MIN, E_MAX], so
+the episodes do not depend on the batch size, on how often the run was interrupted, or on
+which shard holds them.
+
+Fault policy (record and skip): an episode whose trajectory goes non-finite, or whose
+grasped point moves more than `Generation.max_slip` relative to the TCP while it is held
+(every mode grasps the cable), is never stored as valid. Its id, stiffness and reason are
+kept in its shard and counted in `meta.json`; generation goes on with the next ids until
+`episodes` valid ones exist. The dataset is the first `episodes` valid episodes by id, so it
+is the same whatever the batch size (the rejected ids are the same too, since an episode's
+physics depends on its stiffness alone).
+
+Shards are written to a temporary file and renamed into place, so a killed run leaves only
+whole shards; running the same command again continues after the last one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import glob
+import json
+import os
+import subprocess
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from mjx_dlo import __version__, metrics, probes
+from mjx_dlo.config import (ACTION_DIM, CABLE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
+                            STATE_DIM, phi_from_stiffness, stiffness_from_phi)
+from mjx_dlo.errors import DataError
+from mjx_dlo.progress import Progress
+
+SCHEMA = 1
+"""Version of the on-disk layout; bumped when a field changes meaning."""
+
+SHARD_PATTERN = "shard-*.npz"
+ARRAYS = ("features", "state", "action", "stiffness", "phi", "episode", "nodes0")
+NODES = len(CABLE.tracked_vertices)
+
+
+def shapes(steps: int = PROBE.steps) -> dict[str, tuple[int, ...]]:
+    """Per-episode shape of every stored array: the dataset contract."""
+    return {
+        "features": (steps, FEATURES_DIM), "state": (steps, STATE_DIM), "action": (steps, ACTION_DIM),
+        "stiffness": (), "phi": (), "episode": (), "nodes0": (NODES, 3),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Generation:
+    """What defines a dataset: two runs with equal settings store the same episodes."""
+
+    mode: int
+    """Probing mode (1, 2 or 3)."""
+    seed: int = 0
+    """Root of the per-episode `jax.random` keys."""
+    impl: str = "native"
+    """Simulator that stepped the physics: native (C MuJoCo), jax or warp (MJX). Resolved:
+    never 'auto', since the two MJX implementations differ at the solver-tolerance level."""
+    max_slip: float = 5.0e-3
+    """Largest movement of the grasped point relative to the TCP while held [m] for a
+    valid episode. A good grasp measures under 2 mm (SIM_NOTES, tests); a lost grasp
+    leaves the point behind by centimetres."""
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise DataError(f"unknown mode {self.mode!r}: choose one of {', '.join(map(str, MODES))}")
+        if self.impl not in ("native", "jax", "warp"):
+            raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
+
+
+def physics_constants() -> dict:
+    """Every constant the episodes depend on, with the derived ones, for meta.json."""
+    return {
+        "cable": dataclasses.asdict(CABLE) | {
+            "vertices": CABLE.vertices, "segment_length": CABLE.segment_length,
+            "second_moment": CABLE.second_moment, "linear_density": CABLE.linear_density,
+            "tracked_vertices": CABLE.tracked_vertices.tolist(),
+        },
+        "scene": dataclasses.asdict(SCENE) | {"substeps": SCENE.substeps},
+        "panda": dataclasses.asdict(PANDA),
+        "probe": dataclasses.asdict(PROBE) | {"steps": PROBE.steps},
+        "stiffness_range": [E_MIN, E_MAX],
+    }
+
+
+def identity(gen: Generation) -> dict:
+    """What must agree between a dataset on disk and a run that extends it (JSON types)."""
+    return json.loads(json.dumps({"schema": SCHEMA, "generation": dataclasses.asdict(gen),
+                                  "physics": physics_constants()}))
+
+
+def stiffness_of(seed: int, episodes) -> np.ndarray:
+    """E [Pa] of the given episode ids: log-uniform, from keys folded per episode."""
+    import jax
+
+    key = jax.random.key(seed)
+    ids = np.asarray(episodes, np.uint32)
+    u = jax.vmap(lambda i: jax.random.uniform(jax.random.fold_in(key, i)))(ids)
+    return stiffness_from_phi(np.asarray(u, np.float64))
+
+
+def faults(batch: dict[str, np.ndarray], mode: int, max_slip: float) -> list[str]:
+    """Per episode: '' when valid, else why it is rejected."""
+    finite = np.ones(len(batch["features"]), bool)
+    for name in ("features", "state", "nodes0"):
+        finite &= np.isfinite(batch[name].reshape(len(finite), -1)).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        slip = metrics.grasp_slip(batch["nodes0"], batch["features"], batch["state"], probes.mode(mode).grasp_vertex)
+    reasons = []
+    for ok, s in zip(finite, slip, strict=True):
+        if not ok:
+            reasons.append("non-finite")
+        elif not s <= max_slip:
+            reasons.append(f"grasp slipped {s * 1e3:.1f} mm")
+        else:
+            reasons.append("")
+    return reasons
+
+
+MAX_REJECTED = 0.5
+"""Generation stops with an error once more than this fraction of the episodes so far was
+rejected: then the physics is broken, and resampling would run for ever."""
+
+Rollout = Callable[[np.ndarray], dict[str, np.ndarray]]
+"""A batch of stiffnesses (B,) [Pa] -> features, state, action, nodes0 with leading axis B."""
+
+
+def simulator_rollout(mode: int, impl: str, envs: int) -> Rollout:
+    """The scripted episodes of a mode on one of the simulators (compiled once per impl and
+    batch size and shared by all modes: the mode enters as data)."""
+    plan = probes.plan(mode)
+    if impl == "native":
+        sim = _native()
+
+        def run(stiffness):
+            eps = [sim.episode(float(e), **plan) for e in stiffness]
+            return {k: np.stack([np.asarray(ep[k]) for ep in eps]) for k in ("features", "state", "action", "nodes0")}
+
+        return run
+    sim = _mjx(impl, envs)
+
+    def run(stiffness):
+        pad = envs - len(stiffness)  # a short last batch reuses the compiled batch size
+        padded = np.concatenate([stiffness, np.full(pad, stiffness[-1])]) if pad > 0 else stiffness
+        out = sim.rollout(padded, **plan)
+        return {k: np.asarray(out[k])[: len(stiffness)] for k in ("features", "state", "action", "nodes0")}
+
+    return run
+
+
+_SIMULATORS: dict = {}
+
+
+def _native():
+    if "native" not in _SIMULATORS:
+        from mjx_dlo.native import NativeSimulator
+
+        _SIMULATORS["native"] = NativeSimulator()
+    return _SIMULATORS["native"]
+
+
+def _mjx(impl: str, envs: int):
+    if (impl, envs) not in _SIMULATORS:
+        from mjx_dlo.sim import Simulator
+
+        _SIMULATORS[(impl, envs)] = Simulator(impl=impl, nworld=envs)
+    return _SIMULATORS[(impl, envs)]
+
+
+# -- writing -------------------------------------------------------------------------------
+def _atomic_save(path: str, arrays: dict) -> None:
+    tmp = os.path.join(os.path.dirname(path), f".tmp-{os.path.basename(path)}")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_json(path: str, obj) -> None:
+    tmp = os.path.join(os.path.dirname(path), f".tmp-{os.path.basename(path)}")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def git_commit() -> str | None:
+    """The source tree's commit, when it is a git checkout (else None)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def environment() -> dict:
+    import jax
+    import mujoco
+
+    return {"mjx_dlo": __version__, "git_commit": git_commit(), "mujoco": mujoco.__version__,
+            "jax": jax.__version__, "device": str(jax.devices()[0]), "numpy": np.__version__}
+
+
+def _shard_files(out: str) -> list[str]:
+    return sorted(glob.glob(os.path.join(out, SHARD_PATTERN)))
+
+
+def _read_shard(path: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as e:  # a truncated or foreign file: say which
+        raise DataError(f"{path} is not a readable shard ({type(e).__name__}: {e})") from None
+
+
+def prepare(out: str, gen: Generation, overwrite: bool = False) -> dict:
+    """Makes `out` ready for `gen`: creates it, or checks that it holds the same dataset, or
+    clears it with `overwrite`. Returns the meta.json content to continue from."""
+    meta_path = os.path.join(out, "meta.json")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise DataError(f"{out} exists and is not a directory")
+    if os.path.isdir(out):
+        for tmp in glob.glob(os.path.join(out, ".tmp-*")):  # left by a killed run
+            os.remove(tmp)
+        ours = os.path.exists(meta_path)
+        if not ours and os.listdir(out):
+            raise DataError(f"{out} is not empty and holds no dataset (meta.json); choose another --out")
+        if ours:
+            meta = _read_meta(out)
+            if overwrite:
+                for path in _shard_files(out):
+                    os.remove(path)
+                os.remove(meta_path)
+            elif meta.get("identity") != identity(gen):
+                raise DataError(f"{out} holds a dataset of another config ({_difference(meta.get('identity'), identity(gen))});"
+                                " use --overwrite to start over or another --out")
+            else:
+                return meta
+    else:
+        parent = os.path.dirname(os.path.abspath(out))
+        if not os.path.isdir(parent):
+            raise DataError(f"output directory {parent} does not exist")
+        os.makedirs(out)
+    meta = {"schema": SCHEMA, "identity": identity(gen), "mode": gen.mode, "impl": gen.impl, "seed": gen.seed,
+            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "fault_policy": "record and skip: rejected ids are stored in their shard and counted here; "
+                            "generation continues with the next ids until `episodes` valid ones exist",
+            "time": probes.times(PROBE, SCENE).tolist(), "complete": False}
+    _atomic_json(meta_path, meta)
+    return meta
+
+
+def _difference(old, new) -> str:
+    """The first differing setting, as 'key: old -> new'."""
+    def walk(a, b, path):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                found = walk(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+                if found:
+                    return found
+            return None
+        return None if a == b else f"{path}: {a} -> {b}"
+
+    return walk(old, new, "") or "unknown"
+
+
+def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrite: bool = False,
+             quiet: bool = False, rollout: Rollout | None = None) -> dict:
+    """Generates (or continues) the dataset `out` until it holds `episodes` valid episodes.
+
+    `rollout` replaces the simulator (tests); by default the one of `gen.impl`. Returns the
+    final meta.json content.
+    """
+    if episodes < 1 or envs < 1:
+        raise DataError("episodes and envs must be positive")
+    meta = prepare(out, gen, overwrite)
+    # Asking for fewer episodes than a finished dataset holds keeps the dataset whole.
+    episodes = max(episodes, int(meta.get("episodes", 0)))
+    shards = [_read_shard(p) for p in _shard_files(out)]
+    next_id = max((int(s["first"]) + int(s["count"]) for s in shards), default=0)
+    valid = sum(len(s["episode"]) for s in shards)
+    rejected = [(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)]
+    bar = Progress(episodes, "episodes", f"mode {gen.mode} ", done=min(valid, episodes), quiet=quiet)
+    if valid < episodes and rollout is None:
+        rollout = simulator_rollout(gen.mode, gen.impl, envs)
+    while valid < episodes:
+        ids = np.arange(next_id, next_id + envs)
+        stiffness = stiffness_of(gen.seed, ids)
+        t0 = time.perf_counter()
+        batch = rollout(stiffness)
+        seconds = time.perf_counter() - t0
+        reasons = faults(batch, gen.mode, gen.max_slip)
+        keep = np.array([not r for r in reasons])
+        shard = {
+            "features": batch["features"][keep].astype(np.float32),
+            "state": batch["state"][keep].astype(np.float32),
+            "action": batch["action"][keep].astype(np.float32),
+            "nodes0": batch["nodes0"][keep].astype(np.float32),
+            "stiffness": stiffness[keep], "phi": phi_from_stiffness(stiffness[keep]), "episode": ids[keep],
+            "first": np.int64(next_id), "count": np.int64(envs), "seconds": np.float64(seconds),
+            "rejected": ids[~keep], "rejected_stiffness": stiffness[~keep],
+            "reasons": np.array([r for r in reasons if r], dtype=str).reshape(-1),
+        }
+        _atomic_save(os.path.join(out, f"shard-{next_id:07d}.npz"), shard)
+        rejected += [(int(i), r) for i, r in zip(ids[~keep], shard["reasons"], strict=True)]
+        valid += int(keep.sum())
+        next_id += envs
+        if len(rejected) > MAX_REJECTED * next_id:
+            raise DataError(f"{len(rejected)} of {next_id} episodes rejected ({_by_reason(rejected)}): "
+                            "the simulation is not producing valid episodes; nothing more is generated")
+        bar.update(min(valid, episodes), f"({len(rejected)} rejected)")
+    bar.close()
+    # The dataset is the first `episodes` valid ids; rejections beyond its last id do not count.
+    last = _last_id(out, episodes)
+    counted = [(i, r) for i, r in rejected if i <= last]
+    seconds = sum(float(_read_shard(p)["seconds"]) for p in _shard_files(out))
+    meta.update(
+        episodes=episodes, complete=True, simulation_seconds=seconds, episodes_per_s=(last + 1) / seconds, attempted=last + 1, rejected=len(counted),
+        rejected_by_reason=_by_reason(counted), rejected_ids=[i for i, _ in counted],
+        environment=environment(), generation=dataclasses.asdict(gen), shapes=shapes(),
+        finished=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    )
+    _atomic_json(os.path.join(out, "meta.json"), meta)
+    return meta
+
+
+def _by_reason(rejected: list[tuple[int, str]]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for _, reason in rejected:
+        key = "grasp slipped" if reason.startswith("grasp slipped") else reason
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def _last_id(out: str, episodes: int) -> int:
+    ids = np.sort(np.concatenate([_read_shard(p)["episode"] for p in _shard_files(out)]))
+    return int(ids[episodes - 1])
+
+
+# -- reading -------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """The episodes of one dataset directory, ordered by episode id."""
+
+    features: np.ndarray  # (n, 81, 75) float32, node displacements from t = 0 [m]
+    state: np.ndarray  # (n, 81, 22) float32, proprioception
+    action: np.ndarray  # (n, 81, 4) float32
+    stiffness: np.ndarray  # (n,) E [Pa]
+    phi: np.ndarray  # (n,) eq. 1
+    episode: np.ndarray  # (n,) episode ids
+    nodes0: np.ndarray  # (n, 25, 3) tracked node positions at t = 0 [m]
+    meta: dict
+
+    def __len__(self) -> int:
+        return len(self.phi)
+
+    def take(self, index) -> Dataset:
+        arrays = {k: getattr(self, k)[index] for k in ARRAYS}
+        return Dataset(**arrays, meta=self.meta)
+
+
+def _read_meta(path: str) -> dict:
+    meta_path = os.path.join(path, "meta.json")
+    if not os.path.isdir(path):
+        raise DataError(f"no dataset at {path}: not a directory")
+    if not os.path.exists(meta_path):
+        raise DataError(f"{path} is not a dataset: it has no meta.json")
+    try:
+        with open(meta_path) as f:
+            meta = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(f"{meta_path} is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
+        raise DataError(f"{meta_path} is not an mjx_dlo dataset of schema {SCHEMA}")
+    return meta
+
+
+def load(path: str, episodes: int | None = None) -> Dataset:
+    """Reads and checks a complete dataset directory (the first `episodes` valid ones; by
+    default as many as meta.json says). Raises DataError on anything malformed."""
+    meta = _read_meta(path)
+    if not meta.get("complete"):
+        raise DataError(f"dataset {path} is incomplete (generation was interrupted): run the same generate "
+                        "command again to finish it")
+    want = int(meta["episodes"]) if episodes is None else episodes
+    if want > int(meta["episodes"]):
+        raise DataError(f"dataset {path} holds {meta['episodes']} episodes, fewer than the {want} asked for")
+    parts = [_read_shard(p) for p in _shard_files(path)]
+    if not parts:
+        raise DataError(f"dataset {path} has no shards")
+    expected = shapes(len(meta["time"]))
+    for file, part in zip(_shard_files(path), parts, strict=True):
+        n = len(part.get("episode", ()))
+        for name, shape in expected.items():
+            if name not in part:
+                raise DataError(f"dataset {path}: {os.path.basename(file)} lacks the array {name!r}")
+            if part[name].shape != (n, *shape):
+                raise DataError(f"dataset {path}: {name} has shape {part[name].shape} in {os.path.basename(file)}, "
+                                f"expected {(n, *shape)}")
+    arrays = {name: np.concatenate([p[name] for p in parts]) for name in ARRAYS}
+    order = np.argsort(arrays["episode"], kind="stable")[:want]
+    if len(order) < want:
+        raise DataError(f"dataset {path}: meta.json promises {want} episodes, the shards hold {len(order)}")
+    arrays = {k: v[order] for k, v in arrays.items()}
+    for name in ("features", "state", "action", "stiffness", "phi", "nodes0"):
+        if not np.isfinite(arrays[name]).all():
+            raise DataError(f"dataset {path}: {name} contains NaN or inf")
+    if np.unique(arrays["episode"]).size != want:
+        raise DataError(f"dataset {path}: duplicate episode ids")
+    e = arrays["stiffness"]
+    if (e < E_MIN * (1 - 1e-9)).any() or (e > E_MAX * (1 + 1e-9)).any():
+        raise DataError(f"dataset {path}: stiffness outside [{E_MIN:g}, {E_MAX:g}] Pa")
+    if not np.allclose(arrays["phi"], phi_from_stiffness(e), atol=1e-6):
+        raise DataError(f"dataset {path}: phi disagrees with eq. 1 of its stiffness")
+    return Dataset(**arrays, meta=meta)
+
+
+def split(n: int, seed: int = 0, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> dict[str, np.ndarray]:
+    """Seeded random split of n episodes into train / val / test index arrays (80/10/10).
+
+    Validation and test get round(fraction * n) episodes each, at least one; the rest trains.
+    """
+    import jax
+
+    n_val, n_test = (max(1, int(round(f * n))) for f in fractions[1:])
+    n_train = n - n_val - n_test
+    if n_train < 1 or n < 10:
+        raise DataError(f"too few episodes to split {'/'.join(str(round(100 * f)) for f in fractions)}: "
+                        f"{n} (need at least 10)")
+    perm = np.asarray(jax.random.permutation(jax.random.key(seed), n))
+    # Train stays in permuted order: its prefixes are the nested random subsets of --sizes.
+    return {"train": perm[:n_train], "val": np.sort(perm[n_train:n_train + n_val]),
+            "test": np.sort(perm[n_train + n_val:])}

@@ -1,0 +1,71 @@
+"""Figures of the mode comparison (headless: matplotlib's Agg backend)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+PAPER_MAE = {1: 0.0024, 2: 0.0049, 3: 0.0028}
+"""Paper Sec. III-A: test MAE on phi with 10,000 episodes per mode."""
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str) -> None:
+    tmp = os.path.join(os.path.dirname(os.path.abspath(path)), f".tmp-{os.path.basename(path)}")
+    fig.savefig(tmp, dpi=130, bbox_inches="tight", format=os.path.splitext(path)[1][1:])
+    os.replace(tmp, path)
+    _pyplot().close(fig)
+
+
+def error_distribution(errors: np.ndarray, path: str, title: str) -> None:
+    """Histogram of signed errors phi_pred - phi_true on the test split."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.hist(errors, bins=40, color="tab:blue", alpha=0.85)
+    ax.axvline(0, color="k", lw=0.8)
+    mae, rmse = np.abs(errors).mean(), np.sqrt((errors**2).mean())
+    ax.set(xlabel=r"$\phi_{pred} - \phi_{true}$", ylabel="episodes",
+           title=f"{title}\nMAE {mae:.4f}  RMSE {rmse:.4f}  n={len(errors)}")
+    _save(fig, path)
+
+
+def mode_comparison(errors: dict[int, np.ndarray], path: str) -> None:
+    """The paper's Fig. 2: the error distribution of each mode's estimator, shared axes."""
+    plt = _pyplot()
+    modes = sorted(errors)
+    fig, axes = plt.subplots(1, len(modes), figsize=(4.2 * len(modes), 3.4), sharex=True, sharey=True)
+    axes = np.atleast_1d(axes)
+    span = max(float(np.abs(e).max()) for e in errors.values()) or 1e-3
+    bins = np.linspace(-span, span, 41)
+    for ax, m, letter in zip(axes, modes, "abcdef", strict=False):
+        e = errors[m]
+        ax.hist(e, bins=bins, color=f"C{m - 1}", alpha=0.85)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set(title=f"({letter}) Mode {m}: MAE {np.abs(e).mean():.4f} (paper {PAPER_MAE.get(m, float('nan')):.4f})",
+               xlabel=r"$\phi_{pred} - \phi_{true}$")
+    axes[0].set_ylabel("test episodes")
+    _save(fig, path)
+
+
+def learning_curves(sizes: dict[int, list[tuple[int, float]]], path: str) -> None:
+    """Test MAE against training-set size, one line per mode, log-log."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for m in sorted(sizes):
+        n, mae = zip(*sorted(sizes[m]), strict=True)
+        ax.plot(n, mae, "o-", color=f"C{m - 1}", label=f"Mode {m}")
+        if m in PAPER_MAE:
+            ax.axhline(PAPER_MAE[m], color=f"C{m - 1}", ls=":", lw=0.8)
+    ax.set(xscale="log", yscale="log", xlabel="training episodes", ylabel=r"test MAE on $\phi$",
+           title="How many episodes a mode needs (dotted: paper, 8,000 train)")
+    ax.legend()
+    _save(fig, path)

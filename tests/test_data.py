@@ -1,0 +1,197 @@
+"""Dataset generation, resume, faults, loading and the 80/10/10 split."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import synthetic_rollout
+
+from mjx_dlo import cli, data
+from mjx_dlo.config import E_MAX, E_MIN, phi_from_stiffness
+from mjx_dlo.errors import DataError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _arrays(path, n=None):
+    ds = data.load(path, n)
+    return {k: getattr(ds, k) for k in data.ARRAYS}
+
+
+def test_stiffness_is_log_uniform_and_per_episode():
+    ids = np.arange(4000)
+    e = data.stiffness_of(3, ids)
+    assert (e >= E_MIN).all() and (e <= E_MAX).all()
+    phi = phi_from_stiffness(e)
+    # Uniform phi: each decile holds ~10% (binomial sd 0.5% at n = 4000).
+    counts = np.histogram(phi, bins=10, range=(0, 1))[0] / len(phi)
+    assert np.abs(counts - 0.1).max() < 0.02
+    np.testing.assert_array_equal(data.stiffness_of(3, ids[1234:1240]), e[1234:1240])
+    assert not np.allclose(data.stiffness_of(4, ids[:10]), e[:10])
+
+
+def test_same_data_for_any_batch_size_and_after_a_kill(tmp_path):
+    gen = data.Generation(mode=3, seed=7, impl="jax")
+    data.generate(str(tmp_path / "a"), gen, 50, envs=16, quiet=True, rollout=synthetic_rollout(3))
+    data.generate(str(tmp_path / "b"), gen, 50, envs=7, quiet=True, rollout=synthetic_rollout(3))
+
+    calls = {"n": 0}
+
+    def dies_after_two(stiffness):
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise KeyboardInterrupt  # as a kill between two shards
+        return synthetic_rollout(3)(stiffness)
+
+    with pytest.raises(KeyboardInterrupt):
+        data.generate(str(tmp_path / "c"), gen, 50, envs=9, quiet=True, rollout=dies_after_two)
+    with pytest.raises(DataError, match="incomplete"):
+        data.load(str(tmp_path / "c"))
+    assert len(os.listdir(tmp_path / "c")) == 3  # meta.json and two whole shards, no temporary file
+    data.generate(str(tmp_path / "c"), gen, 50, envs=9, quiet=True, rollout=synthetic_rollout(3))
+    a = _arrays(tmp_path / "a")
+    for other in ("b", "c"):
+        for k, v in _arrays(tmp_path / other).items():
+            np.testing.assert_array_equal(v, a[k], err_msg=f"{other}: {k}")
+    assert len(a["episode"]) == 50 and (a["episode"] == np.arange(50)).all()
+    np.testing.assert_allclose(a["phi"], phi_from_stiffness(a["stiffness"]))
+
+
+def test_faulty_episodes_are_recorded_and_skipped(tmp_path):
+    broken = {lambda e: e < 2e4: "nan", lambda e: e > 5e5: "slip"}
+    meta = data.generate(str(tmp_path / "d"), data.Generation(mode=2, impl="jax"), 40, envs=16, quiet=True,
+                         rollout=synthetic_rollout(2, broken))
+    ds = data.load(str(tmp_path / "d"))
+    assert len(ds) == 40 and np.isfinite(ds.features).all()
+    assert ((ds.stiffness >= 2e4) & (ds.stiffness <= 5e5)).all()
+    expected = data.stiffness_of(0, np.arange(meta["attempted"]))
+    assert meta["rejected_by_reason"] == {"non-finite": int((expected < 2e4).sum()),
+                                          "grasp slipped": int((expected > 5e5).sum())}
+    assert meta["rejected"] == len(meta["rejected_ids"]) == meta["attempted"] - 40
+    assert not set(meta["rejected_ids"]) & set(ds.episode.tolist())
+    with open(tmp_path / "d" / "meta.json") as f:
+        on_disk = json.load(f)
+    assert on_disk["fault_policy"].startswith("record and skip") and on_disk["complete"]
+    assert on_disk["identity"]["physics"]["cable"]["segments"] == 48
+
+
+def test_a_simulation_that_only_fails_stops_with_an_error(tmp_path):
+    with pytest.raises(DataError, match="not producing valid episodes"):
+        data.generate(str(tmp_path / "e"), data.Generation(mode=2, impl="jax"), 40, envs=16, quiet=True,
+                      rollout=synthetic_rollout(2, {lambda e: True: "nan"}))
+
+
+def test_another_config_is_refused_and_overwrite_starts_over(tmp_path, synthetic_data):
+    out = str(tmp_path / "f")
+    data.generate(out, data.Generation(mode=1, impl="jax"), 12, envs=12, quiet=True, rollout=synthetic_rollout(1))
+    with pytest.raises(DataError, match=r"another config \(generation.seed: 0 -> 1\)"):
+        data.generate(out, data.Generation(mode=1, seed=1, impl="jax"), 12, quiet=True, rollout=synthetic_rollout(1))
+    data.generate(out, data.Generation(mode=1, seed=1, impl="jax"), 12, envs=12, overwrite=True, quiet=True,
+                  rollout=synthetic_rollout(1))
+    assert data.load(out).meta["seed"] == 1
+    # Asking for fewer episodes reuses the dataset, whole.
+    assert data.generate(out, data.Generation(mode=1, seed=1, impl="jax"), 5, quiet=True)["episodes"] == 12
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "notes.txt").write_text("mine")
+    with pytest.raises(DataError, match="holds no dataset"):
+        data.generate(str(tmp_path / "g"), data.Generation(mode=1, impl="jax"), 5, quiet=True)
+
+
+def test_malformed_data_is_refused(tmp_path, synthetic_data):
+    import shutil
+
+    with pytest.raises(DataError, match="not a directory"):
+        data.load(str(tmp_path / "missing"))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no meta.json"):
+        data.load(str(tmp_path / "empty"))
+
+    def corrupted(name, change):
+        target = tmp_path / name
+        shutil.copytree(synthetic_data[2], target)
+        shard = sorted(target.glob("shard-*.npz"))[0]
+        with np.load(shard) as z:
+            arrays = {k: z[k] for k in z.files}
+        change(arrays)
+        np.savez(shard, **arrays)
+        return str(target)
+
+    def nan(a):
+        a["features"][0, 5, 3] = np.nan
+
+    def shape(a):
+        a["features"] = a["features"][:, :80]
+
+    def phi(a):
+        a["phi"] = a["phi"] + 0.1
+
+    with pytest.raises(DataError, match="NaN"):
+        data.load(corrupted("nan", nan))
+    with pytest.raises(DataError, match="features has shape"):
+        data.load(corrupted("shape", shape))
+    with pytest.raises(DataError, match="eq. 1"):
+        data.load(corrupted("phi", phi))
+    truncated = tmp_path / "truncated"
+    shutil.copytree(synthetic_data[2], truncated)
+    shard = sorted(truncated.glob("shard-*.npz"))[-1]
+    shard.write_bytes(shard.read_bytes()[:1000])
+    with pytest.raises(DataError, match="not a readable shard"):
+        data.load(str(truncated))
+
+
+def test_split_is_seeded_disjoint_and_80_10_10():
+    parts = data.split(1000, seed=5)
+    assert [len(parts[k]) for k in ("train", "val", "test")] == [800, 100, 100]
+    assert sorted(np.concatenate(list(parts.values())).tolist()) == list(range(1000))
+    again = data.split(1000, seed=5)
+    assert all((again[k] == parts[k]).all() for k in parts)
+    assert not (data.split(1000, seed=6)["test"] == parts["test"]).all()
+    with pytest.raises(DataError, match="too few episodes"):
+        data.split(9)
+
+
+@pytest.mark.parametrize("args, problem", [
+    (["--mode", "5", "--episodes", "3"], "unknown mode"),
+    (["--mode", "2", "--episodes", "0"], "positive int"),
+    (["--mode", "2", "--episodes", "3", "--envs", "-1"], "positive int"),
+    (["--mode", "2", "--episodes", "3", "--impl", "cuda"], "invalid choice"),
+])
+def test_generate_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, problem):
+    out = tmp_path / "ds"
+    assert cli.main(["generate", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and problem in err[0]
+    assert not out.exists()
+
+
+def test_generate_refuses_an_existing_dataset_of_another_mode(tmp_path, capsys, synthetic_data):
+    assert cli.main(["generate", "--mode", "3", "--episodes", "3", "--impl", "jax", "--quiet",
+                     "--out", synthetic_data[1]]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "generation.mode: 1 -> 3" in err[0] and "--overwrite" in err[0]
+
+
+def test_generate_command_with_the_c_engine(tmp_path):
+    """Two real 8 s episodes of Mode 3 through the command line (C MuJoCo)."""
+    out = tmp_path / "real"
+    proc = subprocess.run([sys.executable, "-m", "mjx_dlo", "generate", "--mode", "3", "--episodes", "2",
+                           "--envs", "2", "--impl", "native", "--seed", "11", "--out", str(out)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["episodes"] == 2 and summary["rejected"] == 0 and summary["impl"] == "native"
+    assert "episodes/s" in proc.stderr  # the progress bar
+    ds = data.load(str(out))
+    assert ds.features.shape == (2, 81, 75) and ds.state.shape == (2, 81, 22) and ds.action.shape == (2, 81, 4)
+    np.testing.assert_allclose(ds.stiffness, data.stiffness_of(11, [0, 1]))
+    assert np.abs(ds.features[:, 0]).max() == 0.0  # displacements from t = 0
+    # The drag moves the cable by centimetres; a stiffer cable carries more of it along.
+    assert np.abs(ds.features[:, -1]).max() > 0.05
+    meta = ds.meta
+    assert meta["environment"]["mujoco"] == "3.17.0" and meta["identity"]["generation"]["mode"] == 3
+    assert meta["identity"]["physics"]["scene"]["timestep"] == 1e-3 and len(meta["time"]) == 81
