@@ -112,7 +112,8 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", required=True, help="dataset directory (created; an existing one is continued)")
     gen.add_argument("--envs", type=_positive(int), default=256, help="episodes simulated in parallel (a shard each)")
     gen.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto",
-                     help="auto: warp on a GPU, else jax; native: C MuJoCo, one episode at a time")
+                     help="auto: warp on a GPU, else native (C MuJoCo, one episode at a time: on a CPU "
+                          "faster than MJX)")
     gen.add_argument("--max-slip-mm", type=_positive(float), default=5.0,
                      help="an episode whose grasped point slips more than this [mm] is rejected")
     gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
@@ -195,9 +196,8 @@ def export_scene(args) -> dict:
 
 def generate(args) -> dict:
     from mjx_dlo import data
-    from mjx_dlo.sim import resolve_impl
 
-    impl = args.impl if args.impl == "native" else resolve_impl(args.impl)
+    impl = data.resolve_generation_impl(args.impl)
     gen = data.Generation(mode=args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3)
     meta = data.generate(args.out, gen, args.episodes, envs=args.envs, overwrite=args.overwrite, quiet=args.quiet)
     return {k: meta[k] for k in ("mode", "episodes", "attempted", "rejected", "rejected_by_reason", "impl",

@@ -27,9 +27,7 @@ from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison
 def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
                   data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
                   quiet: bool = False, overwrite: bool = False, modes: tuple[int, ...] = MODES) -> dict:
-    from mjx_dlo.sim import resolve_impl
-
-    impl = impl if impl == "native" else resolve_impl(impl)
+    impl = datasets.resolve_generation_impl(impl)
     n_train_max = len(datasets.split(episodes, config.seed)["train"])
     bad = [n for n in sizes if n > n_train_max or n < config.batch_size]
     if bad:

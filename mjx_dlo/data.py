@@ -76,6 +76,17 @@ class Generation:
             raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
 
 
+def resolve_generation_impl(impl: str) -> str:
+    """'auto' -> warp on a GPU with MuJoCo Warp, else native: on a CPU the C engine runs an
+    episode in ~7 s, MJX's JAX implementation ~30 env-steps/s (SIM_NOTES, README)."""
+    if impl == "native":
+        return impl
+    from mjx_dlo.sim import resolve_impl
+
+    resolved = resolve_impl(impl)
+    return "native" if impl == "auto" and resolved == "jax" else resolved
+
+
 def physics_constants() -> dict:
     """Every constant the episodes depend on, with the derived ones, for meta.json."""
     return {
@@ -205,11 +216,23 @@ def git_commit() -> str | None:
     return out.stdout.strip() or None
 
 
+def git_dirty() -> bool | None:
+    """Whether the checkout differs from its commit (None outside git): a commit alone does
+    not name the code that ran when the tree was copied or edited."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(out.stdout.strip()) if out.returncode == 0 else None
+
+
 def environment() -> dict:
     import jax
     import mujoco
 
-    return {"mjx_dlo": __version__, "git_commit": git_commit(), "mujoco": mujoco.__version__,
+    return {"mjx_dlo": __version__, "git_commit": git_commit(), "git_dirty": git_dirty(), "mujoco": mujoco.__version__,
             "jax": jax.__version__, "device": str(jax.devices()[0]), "numpy": np.__version__}
 
 

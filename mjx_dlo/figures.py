@@ -50,8 +50,9 @@ def mode_comparison(errors: dict[int, np.ndarray], path: str) -> None:
         e = errors[m]
         ax.hist(e, bins=bins, color=f"C{m - 1}", alpha=0.85)
         ax.axvline(0, color="k", lw=0.8)
-        ax.set(title=f"({letter}) Mode {m}: MAE {np.abs(e).mean():.4f} (paper {PAPER_MAE.get(m, float('nan')):.4f})",
-               xlabel=r"$\phi_{pred} - \phi_{true}$")
+        ax.set_title(f"({letter}) Mode {m}: MAE {np.abs(e).mean():.4f} (paper {PAPER_MAE.get(m, float('nan')):.4f})",
+                     fontsize=10)
+        ax.set_xlabel(r"$\phi_{pred} - \phi_{true}$")
     axes[0].set_ylabel("test episodes")
     _save(fig, path)
 

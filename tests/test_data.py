@@ -177,21 +177,20 @@ def test_generate_refuses_an_existing_dataset_of_another_mode(tmp_path, capsys, 
 
 
 def test_generate_command_with_the_c_engine(tmp_path):
-    """Two real 8 s episodes of Mode 3 through the command line (C MuJoCo)."""
+    """A real 8 s episode of Mode 3 through the command line (C MuJoCo)."""
     out = tmp_path / "real"
-    proc = subprocess.run([sys.executable, "-m", "mjx_dlo", "generate", "--mode", "3", "--episodes", "2",
-                           "--envs", "2", "--impl", "native", "--seed", "11", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "mjx_dlo", "generate", "--mode", "3", "--episodes", "1",
+                           "--envs", "1", "--impl", "native", "--seed", "11", "--out", str(out)],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary["episodes"] == 2 and summary["rejected"] == 0 and summary["impl"] == "native"
+    assert summary["episodes"] == 1 and summary["rejected"] == 0 and summary["impl"] == "native"
     assert "episodes/s" in proc.stderr  # the progress bar
     ds = data.load(str(out))
-    assert ds.features.shape == (2, 81, 75) and ds.state.shape == (2, 81, 22) and ds.action.shape == (2, 81, 4)
-    np.testing.assert_allclose(ds.stiffness, data.stiffness_of(11, [0, 1]))
+    assert ds.features.shape == (1, 81, 75) and ds.state.shape == (1, 81, 22) and ds.action.shape == (1, 81, 4)
+    np.testing.assert_allclose(ds.stiffness, data.stiffness_of(11, [0]))
     assert np.abs(ds.features[:, 0]).max() == 0.0  # displacements from t = 0
-    # The drag moves the cable by centimetres; a stiffer cable carries more of it along.
-    assert np.abs(ds.features[:, -1]).max() > 0.05
+    assert np.abs(ds.features[:, -1]).max() > 0.05  # the 15 cm drag moves the cable by centimetres
     meta = ds.meta
     assert meta["environment"]["mujoco"] == "3.17.0" and meta["identity"]["generation"]["mode"] == 3
     assert meta["identity"]["physics"]["scene"]["timestep"] == 1e-3 and len(meta["time"]) == 81

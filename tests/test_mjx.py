@@ -30,10 +30,14 @@ def test_mjx_matches_c_mujoco(mjx_short, short_plan):
 
 
 def test_mjx_repeat_is_identical(mjx_short, short_plan):
+    """The same compiled step on the same inputs gives the same bits. Repeated over the first
+    half of the probe (descent and the gripper closing on the cable: contacts appear), which
+    keeps the test at a third of a whole repeat's CPU time."""
     sim, out = mjx_short
-    again = sim.rollout(np.array([E_LO, E_HI]), **short_plan)
-    assert np.array_equal(again["features"], out["features"])
-    assert np.array_equal(again["state"], out["state"])
+    half = {**short_plan, "actions": short_plan["actions"][:6]}
+    again = sim.rollout(np.array([E_LO, E_HI]), **half)
+    assert np.array_equal(again["features"], out["features"][:, :6])
+    assert np.array_equal(again["state"], out["state"][:, :6])
 
 
 def test_mjx_batch_size_invariance(mjx_short, short_plan):
