@@ -96,6 +96,8 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
             curves.setdefault(m, []).append((n, metrics["test_mae"]))
     if sizes:
         clock("train_sizes_s", t0)
+        for m in modes:  # the whole training split closes each curve
+            curves[m].append((results[m]["n_train"], results[m]["test_mae"]))
     return write_summary(out, results, errors, curves, episodes, impl, timings)
 
 

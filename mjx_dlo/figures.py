@@ -19,6 +19,12 @@ def _pyplot():
     return plt
 
 
+def matplotlib_ticker():
+    import matplotlib.ticker
+
+    return matplotlib.ticker
+
+
 def _save(fig, path: str) -> None:
     tmp = os.path.join(os.path.dirname(os.path.abspath(path)), f".tmp-{os.path.basename(path)}")
     fig.savefig(tmp, dpi=130, bbox_inches="tight", format=os.path.splitext(path)[1][1:])
@@ -68,5 +74,9 @@ def learning_curves(sizes: dict[int, list[tuple[int, float]]], path: str) -> Non
             ax.axhline(PAPER_MAE[m], color=f"C{m - 1}", ls=":", lw=0.8)
     ax.set(xscale="log", yscale="log", xlabel="training episodes", ylabel=r"test MAE on $\phi$",
            title="How many episodes a mode needs (dotted: paper, 8,000 train)")
+    ticks = sorted({n for c in sizes.values() for n, _ in c})
+    ax.xaxis.set_major_locator(matplotlib_ticker().FixedLocator(ticks))
+    ax.xaxis.set_minor_locator(matplotlib_ticker().NullLocator())
+    ax.set_xticklabels([str(n) for n in ticks])
     ax.legend()
     _save(fig, path)

@@ -170,7 +170,7 @@ def test_compare_modes_with_learning_curves(tmp_path, synthetic_data):
         assert os.path.getsize(os.path.join(out, name)) > 0
     with open(os.path.join(out, "sizes.json")) as f:
         sizes = json.load(f)
-    assert [r["n_train"] for r in sizes["3"]] == [16, 32]
+    assert [r["n_train"] for r in sizes["3"]] == [16, 32, 48]  # 48: the whole training split
     md = open(os.path.join(out, "summary.md")).read()
     assert "0.0024" in md and "paper" in md
     # Run again: every finished piece is reused, the numbers are the same.
