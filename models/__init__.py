@@ -1,6 +1,8 @@
-"""Flax modules of mjx_dlo: the paper's 1D-CNN stiffness estimator (`models.cnn`); the
-trajectory-aware estimator and the dual-stream policy of active perception come with issue 4."""
+"""Flax modules of mjx_dlo: the paper's 1D-CNN stiffness estimator (`models.cnn`), the
+trajectory-aware estimator (`models.trajectory`) and the dual-stream Brax PPO networks
+(`models.policy`) of active perception."""
 
 from models.cnn import StiffnessCNN
+from models.trajectory import TrajectoryEstimator
 
-__all__ = ["StiffnessCNN"]
+__all__ = ["StiffnessCNN", "TrajectoryEstimator"]
