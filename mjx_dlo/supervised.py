@@ -17,6 +17,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,8 @@ from mjx_dlo.errors import DataError, RunError
 from mjx_dlo.progress import Progress
 
 RUN_SCHEMA = 1
+SAVE_EVERY_S = 30.0
+"""Wall seconds between saves of an unfinished training's state (a killed run loses at most this)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +82,7 @@ class Fit(struct.PyTreeNode):
     best_epoch: jax.Array  # its epoch (0-based), -1 before the first
     epoch: jax.Array  # epochs run
     history: jax.Array  # (epochs, 3): train loss, val loss, val MAE; NaN where not run
-    key: jax.Array
+    key: jax.Array  # raw uint32 key data (jax.random.key_data), so that orbax can store it
 
 
 def _forward(model, params, stats, x, norm, train: bool):
@@ -104,8 +107,12 @@ class Trainer:
         params, stats = variables["params"], variables["batch_stats"]
         history = jnp.full((self.config.epochs, 3), jnp.nan)
         return Fit(params=params, batch_stats=stats, opt_state=self.tx.init(params), best_params=params,
-                   best_stats=stats, best_val=jnp.inf, best_epoch=jnp.array(-1), epoch=jnp.array(0),
-                   history=history, key=key)
+                   best_stats=stats, best_val=jnp.array(jnp.inf), best_epoch=jnp.array(-1), epoch=jnp.array(0),
+                   history=history, key=jax.random.key_data(key))
+
+    def finished(self, fit: Fit) -> bool:
+        epoch, best = int(fit.epoch), int(fit.best_epoch)
+        return epoch >= self.config.epochs or epoch >= best + 1 + self.config.patience
 
     def _epochs(self, fit: Fit, x_train, y_train, n_train, x_val, y_val, norm, stop_at) -> Fit:
         """Epochs from fit.epoch until stop_at or early stopping: one compiled while loop."""
@@ -125,7 +132,7 @@ class Trainer:
             return optax.apply_updates(params, updates), stats, opt_state, order, total + loss
 
         def one_epoch(fit: Fit) -> Fit:
-            key, sub = jax.random.split(fit.key)
+            key, sub = jax.random.split(jax.random.wrap_key_data(fit.key))
             # A random order of the first n_train rows (the rest of the buffer sorts last).
             noise = jax.random.uniform(sub, (capacity,))
             order = jnp.argsort(jnp.where(jnp.arange(capacity) < n_train, noise, 2.0))
@@ -139,7 +146,7 @@ class Trainer:
             pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(better, a, b), new, old)  # noqa: E731
             row = jnp.stack([total / steps, val_loss, val_mae])
             return fit.replace(
-                params=params, batch_stats=stats, opt_state=opt_state, key=key,
+                params=params, batch_stats=stats, opt_state=opt_state, key=jax.random.key_data(key),
                 best_params=pick(params, fit.best_params), best_stats=pick(stats, fit.best_stats),
                 best_val=jnp.where(better, val_loss, fit.best_val),
                 best_epoch=jnp.where(better, fit.epoch, fit.best_epoch),
@@ -152,8 +159,14 @@ class Trainer:
         return jax.lax.while_loop(running, one_epoch, fit)
 
     def run(self, x_train, y_train, x_val, y_val, n_train: int | None = None, label: str = "",
-            quiet: bool = False) -> tuple[Fit, dict]:
-        """Trains on the first n_train rows of x_train (all by default) to early stopping."""
+            quiet: bool = False, resume: Callable[[Fit], Fit | None] | None = None,
+            save: Callable[[Fit], None] | None = None) -> tuple[Fit, dict]:
+        """Trains on the first n_train rows of x_train (all by default) to early stopping.
+
+        `save(fit)` is called after every chunk of epochs; `resume(template)` may return a
+        saved fit to continue from. The fit carries its key, so a resumed run draws the same
+        minibatches as an uninterrupted one and ends with the same weights.
+        """
         cfg = self.config
         n_train = len(x_train) if n_train is None else n_train
         if n_train < cfg.batch_size:
@@ -163,14 +176,15 @@ class Trainer:
         args = [jnp.asarray(a) for a in (x_train, y_train)] + [jnp.asarray(n_train)] + \
                [jnp.asarray(a) for a in (x_val, y_val)]
         fit = self.init(jax.random.key(cfg.seed), x_train)
-        bar = Progress(cfg.epochs, "epochs", label, quiet=quiet)
-        while True:
+        if resume is not None:
+            fit = resume(fit) or fit
+        bar = Progress(cfg.epochs, "epochs", label, done=int(fit.epoch), quiet=quiet)
+        while not self.finished(fit):
             stop_at = min(int(fit.epoch) + cfg.chunk, cfg.epochs)
             fit = self._chunk(fit, *args, norm, jnp.asarray(stop_at))
-            epoch, best = int(fit.epoch), int(fit.best_epoch)
-            bar.update(epoch, f"val loss {float(fit.best_val):.2e} (best epoch {best + 1})")
-            if epoch >= cfg.epochs or epoch >= best + 1 + cfg.patience:
-                break
+            if save is not None:
+                save(fit)
+            bar.update(int(fit.epoch), f"val loss {float(fit.best_val):.2e} (best epoch {int(fit.best_epoch) + 1})")
         bar.close()
         return fit, {k: np.asarray(v) for k, v in norm.items()}
 
@@ -240,30 +254,39 @@ def train_run(data_dir: str, out: str, config: TrainConfig, n_train: int | None 
                            "use --overwrite or another --out")
         elif done:
             return _read_json(os.path.join(out, "metrics.json"))
-        else:  # an interrupted run of the same spec: train again from the start
-            shutil.rmtree(out)
+        # else: an interrupted run of the same spec, continued from its last saved chunk
     parent = os.path.dirname(os.path.abspath(out))
     if not os.path.isdir(parent):
         raise RunError(f"output directory {parent} does not exist")
-
     t0 = time.perf_counter()
     parts = datasets.split(len(dataset), config.seed)
     train = parts["train"] if n_train is None else parts["train"][:n_train]
     if n_train is not None and n_train > len(parts["train"]):
         raise DataError(f"--sizes {n_train} is larger than the training split ({len(parts['train'])})")
+    if len(train) < config.batch_size:
+        raise DataError(f"the training split ({len(train)} episodes) is smaller than the batch size "
+                        f"{config.batch_size}: use more episodes or a smaller --batch-size")
+    os.makedirs(out, exist_ok=True)
+    _write_json(os.path.join(out, "run.json"), spec)
+    partial = os.path.abspath(os.path.join(out, "partial"))
+    last_save = [time.perf_counter()]
+
+    def save(fit):  # at most every SAVE_EVERY_S: a save costs more than a chunk on a GPU
+        if time.perf_counter() - last_save[0] >= SAVE_EVERY_S:
+            _save_partial(partial, fit)
+            last_save[0] = time.perf_counter()
     trainer = trainer or Trainer(config)
     x, y = dataset.features, dataset.phi.astype(np.float32)
     # The buffer is the whole training split (same shape for every n_train): one compile.
     fit, norm = trainer.run(x[parts["train"]], y[parts["train"]], x[parts["val"]], y[parts["val"]],
-                            n_train=len(train), label=f"mode {dataset.meta['mode']} n={len(train)} ", quiet=quiet)
+                            n_train=len(train), label=f"mode {dataset.meta['mode']} n={len(train)} ", quiet=quiet,
+                            resume=lambda template: _restore_partial(partial, template), save=save)
     train_seconds = time.perf_counter() - t0
     variables = {"params": fit.best_params, "batch_stats": fit.best_stats}
     pred_test = predict(trainer.model, variables, norm, x[parts["test"]])
     pred_val = predict(trainer.model, variables, norm, x[parts["val"]])
     test, val = errors_of(pred_test, y[parts["test"]]), errors_of(pred_val, y[parts["val"]])
 
-    os.makedirs(out)
-    _write_json(os.path.join(out, "run.json"), spec)
     save_checkpoint(out, variables, norm)
     history = np.asarray(fit.history)[: int(fit.epoch)]
     with open(os.path.join(out, "history.csv"), "w", newline="") as f:
@@ -285,8 +308,38 @@ def train_run(data_dir: str, out: str, config: TrainConfig, n_train: int | None 
         "best_epoch": int(fit.best_epoch) + 1, "epochs_run": int(fit.epoch), "seconds": time.perf_counter() - t0,
         "train_seconds": train_seconds, "mode": dataset.meta["mode"], "device": str(jax.devices()[0]),
     }
-    _write_json(os.path.join(out, "metrics.json"), metrics)  # last: its presence marks a finished run
+    _write_json(os.path.join(out, "metrics.json"), metrics)  # its presence marks a finished run
+    shutil.rmtree(partial, ignore_errors=True)
     return metrics
+
+
+def _save_partial(path: str, fit: Fit) -> None:
+    """The whole training state after a chunk of epochs (orbax writes to a temporary
+    directory and renames it, so a kill leaves the previous chunk's state)."""
+    import orbax.checkpoint as ocp
+
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save(path + ".new", jax.device_get(fit))
+    ckpt.wait_until_finished()
+    if os.path.exists(path):
+        shutil.rmtree(path)
+    os.replace(path + ".new", path)
+
+
+def _restore_partial(path: str, template: Fit) -> Fit | None:
+    import orbax.checkpoint as ocp
+
+    if os.path.exists(path + ".new") and not os.path.exists(path):
+        os.replace(path + ".new", path)  # killed between the save and the rename
+    shutil.rmtree(path + ".new", ignore_errors=True)
+    if not os.path.isdir(path):
+        return None
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+    try:
+        return ocp.StandardCheckpointer().restore(path, abstract)
+    except Exception:  # a partial state from other code or a torn write: start over
+        shutil.rmtree(path, ignore_errors=True)
+        return None
 
 
 def save_checkpoint(out: str, variables: dict, norm: dict) -> None:
@@ -294,8 +347,10 @@ def save_checkpoint(out: str, variables: dict, norm: dict) -> None:
 
     tree = {"params": variables["params"], "batch_stats": variables["batch_stats"],
             "norm": {k: np.asarray(v) for k, v in norm.items()}}
+    path = os.path.abspath(os.path.join(out, "checkpoint"))
+    shutil.rmtree(path, ignore_errors=True)  # left by a run killed before its metrics.json
     ckpt = ocp.StandardCheckpointer()
-    ckpt.save(os.path.abspath(os.path.join(out, "checkpoint")), jax.device_get(tree))
+    ckpt.save(path, jax.device_get(tree))
     ckpt.wait_until_finished()
 
 

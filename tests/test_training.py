@@ -82,17 +82,33 @@ def test_training_learns_and_writes_a_run(trained, synthetic_data):
     assert os.path.isdir(os.path.join(trained, "checkpoint"))
 
 
-def test_the_same_command_gives_the_same_numbers(tmp_path, trained, synthetic_data):
+def test_a_killed_training_resumes_to_the_same_numbers(tmp_path, trained, synthetic_data, monkeypatch):
+    """Killed after its first chunk of epochs and run again, training continues from the saved
+    state (weights, optimiser, best-so-far, key) and ends exactly where an uninterrupted run does."""
     again = str(tmp_path / "again")
-    assert train_cli.main(["--task", "modes", "--data", synthetic_data[2], "--out", again, "--epochs", "40",
-                           "--patience", "8", "--batch-size", "8", "--lr", "3e-3", "--quiet"]) == 0
+    argv = ["--task", "modes", "--data", synthetic_data[2], "--out", again, "--epochs", "40", "--patience", "8",
+            "--batch-size", "8", "--lr", "3e-3", "--quiet"]
+    real_save = supervised._save_partial
+
+    def save_then_die(path, fit):
+        real_save(path, fit)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(supervised, "_save_partial", save_then_die)
+    monkeypatch.setattr(supervised, "SAVE_EVERY_S", 0.0)
+    with pytest.raises(KeyboardInterrupt):
+        train_cli.main(argv)
+    monkeypatch.setattr(supervised, "_save_partial", real_save)
+    assert os.path.isdir(os.path.join(again, "partial")) and not os.path.exists(os.path.join(again, "metrics.json"))
+    assert eval_cli.main([again]) == 2  # an unfinished run is not a checkpoint to evaluate
+    assert train_cli.main(argv) == 0
+    metrics = {}
     for run in (trained, again):
         with open(os.path.join(run, "metrics.json")) as f:
-            m = json.load(f)
-        if run == trained:
-            first = m
-    for key in ("test_mae", "val_mae", "best_epoch", "epochs_run"):
-        assert m[key] == first[key]
+            metrics[run] = json.load(f)
+    for key in ("test_mae", "test_rmse", "val_mae", "best_epoch", "epochs_run"):
+        assert metrics[again][key] == metrics[trained][key], key
+    assert not os.path.exists(os.path.join(again, "partial"))
 
 
 def test_eval_reproduces_the_test_metrics(trained, capsys, synthetic_data):
