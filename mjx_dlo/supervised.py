@@ -171,13 +171,14 @@ class Trainer:
         n_train = len(x_train) if n_train is None else n_train
         if n_train < cfg.batch_size:
             raise DataError(f"the training split ({n_train} episodes) is smaller than the batch size "
-                                     f"{cfg.batch_size}: use more episodes or a smaller --batch-size")
+                            f"{cfg.batch_size}: use more episodes or a smaller --batch-size")
         norm = {k: jnp.asarray(v) for k, v in fit_normaliser(x_train[:n_train], cfg.std_floor).items()}
         args = [jnp.asarray(a) for a in (x_train, y_train)] + [jnp.asarray(n_train)] + \
                [jnp.asarray(a) for a in (x_val, y_val)]
         fit = self.init(jax.random.key(cfg.seed), x_train)
-        if resume is not None:
-            fit = resume(fit) or fit
+        restored = resume(fit) if resume is not None else None
+        if restored is not None:
+            fit = restored
         bar = Progress(cfg.epochs, "epochs", label, done=int(fit.epoch), quiet=quiet)
         while not self.finished(fit):
             stop_at = min(int(fit.epoch) + cfg.chunk, cfg.epochs)
