@@ -1,10 +1,10 @@
-# make test: the test suite on CPU.  make demo: a batch of episodes of each mode, summarised.
+# make test: the test suite on CPU, without the cases marked slow (make test-all runs them too).  make demo: a batch of episodes of each mode, summarised.
 # Both create .venv when it is missing and install the project into it with pip first.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: test demo install
+.PHONY: test test-all demo install
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -14,6 +14,9 @@ install: $(PY)
 	$(PY) -m pip install --quiet -e '.[test]'
 
 test: install
+	$(PY) -m pytest -q -m "not slow"
+
+test-all: install
 	$(PY) -m pytest -q
 
 demo: install

@@ -1,3 +1,15 @@
 """mjx_dlo: active perception of cable bending stiffness on MuJoCo MJX."""
 
+from brax import envs as _brax_envs
+
 __version__ = "0.1.0"
+
+
+def _make_active_probe(**kwargs):
+    """Builds `mjx_dlo.env.ActiveProbe` (imported on first use: it compiles a model)."""
+    from mjx_dlo.env import ActiveProbe
+
+    return ActiveProbe(**kwargs)
+
+
+_brax_envs.register_environment("mjx_dlo_active_probe", _make_active_probe)

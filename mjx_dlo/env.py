@@ -1,0 +1,85 @@
+"""The active-perception environment as a Brax environment: `mjx_dlo_active_probe`, version 0.
+
+A free-free cable (no pinned end) with a fresh log-uniform stiffness per episode, the Panda
+starting with its TCP `Probe.approach_height` above the cable's midpoint, fingers open.
+Control at 10 Hz; an episode is the t = 0 reference plus 80 actions (81 recorded steps).
+
+Contract (a change is a new version):
+  observation (97,) = the 22-D state then the 75-D deformation, the dataset layout
+                      (`mjx_dlo.sim.proprioception`, `mjx_dlo.sim.deformation`);
+  action (4,) in [-1, 1]: a[0] -> gripper command (a[0] + 1) / 2 in [0, 1] (1 closed);
+                      a[1:3] -> TCP displacement a * MAX_STEP = up to 2 cm per step and axis
+                      (0.2 m/s), values outside [-1, 1] are clipped;
+  reward            0 from the environment: eq. (2) needs the estimator at the episode's end,
+                      so the training step assigns it (`mjx_dlo.rewards`);
+  done              1 at the 80th action;
+  info              phi (the episode's stiffness, eq. 1), nodes0 (25, 3) rest positions,
+                      and the TCP, nodes and opening the reward terms read.
+
+The physics is `mjx_dlo.sim.Simulator`, pure and jittable; `jax.vmap` (or Brax's training
+wrappers) batch it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+
+from mjx_dlo import probes
+from mjx_dlo.config import ACTION_DIM, CABLE, FEATURES_DIM, PANDA, PROBE, SCENE, STATE_DIM, Cable, Panda, Probe, \
+    Scene, stiffness_from_phi
+from mjx_dlo.controller import MAX_STEP
+from mjx_dlo.sim import Simulator
+
+NAME = "mjx_dlo_active_probe"
+VERSION = 0
+
+
+def physical_action(action: jax.Array) -> jax.Array:
+    """Policy action in [-1, 1]^4 -> [gripper in [0, 1], dx, dy, dz in metres]."""
+    a = jnp.clip(action, -1.0, 1.0)
+    return jnp.concatenate([(a[:1] + 1.0) / 2.0, a[1:] * MAX_STEP])
+
+
+class ActiveProbe(Env):
+    def __init__(self, impl: str = "auto", nworld: int | None = None, cable: Cable = CABLE, scene: Scene = SCENE,
+                 panda: Panda = PANDA, probe: Probe = PROBE):
+        self.sim = Simulator(impl=impl, cable=cable, scene=scene, panda=panda, probe=probe, nworld=nworld)
+        start = probes.plan(2, cable, scene, probe)  # Mode 2's start: above the midpoint, free ends
+        self._q0, self._tcp0 = jnp.asarray(start["q0"]), jnp.asarray(start["tcp0"])
+        self.episode_steps = probe.steps - 1
+
+    @property
+    def observation_size(self) -> int:
+        return STATE_DIM + FEATURES_DIM
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_DIM
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def _observe(self, sim_state):
+        features, proprio = self.sim.observe(sim_state)
+        return jnp.concatenate([proprio, features])
+
+    def _info(self, sim_state, phi):
+        data = sim_state.data
+        return {"phi": phi, "nodes0": sim_state.rest, "tcp": self.sim.tcp(data),
+                "nodes": self.sim.vertices(data)[self.sim.tracked], "opening": self.sim.gripper_opening(data)}
+
+    def reset(self, rng: jax.Array) -> State:
+        phi = jax.random.uniform(rng)
+        sim_state = self.sim.reset(stiffness_from_phi(phi), self._q0, self._tcp0, jnp.asarray(False))
+        zero = jnp.zeros(())
+        return State(pipeline_state=sim_state, obs=self._observe(sim_state), reward=zero, done=zero,
+                     metrics={}, info=self._info(sim_state, phi))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        sim_state = self.sim.step(state.pipeline_state, physical_action(action))
+        done = (sim_state.step >= self.episode_steps).astype(jnp.float32)
+        return state.replace(pipeline_state=sim_state, obs=self._observe(sim_state), reward=jnp.zeros(()),
+                             done=done, info=self._info(sim_state, state.info["phi"]))
