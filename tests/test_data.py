@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -14,9 +12,6 @@ from conftest import synthetic_rollout
 from mjx_dlo import cli, data
 from mjx_dlo.config import E_MAX, E_MIN, phi_from_stiffness
 from mjx_dlo.errors import DataError
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 def _arrays(path, n=None):
     ds = data.load(path, n)
@@ -176,19 +171,22 @@ def test_generate_refuses_an_existing_dataset_of_another_mode(tmp_path, capsys, 
     assert len(err) == 1 and "generation.mode: 1 -> 3" in err[0] and "--overwrite" in err[0]
 
 
-def test_generate_command_with_the_c_engine(tmp_path):
-    """A real 8 s episode of Mode 3 through the command line (C MuJoCo)."""
+def test_generate_command_with_the_c_engine(tmp_path, capsys, native, native_episodes):
+    """A real 8 s episode of Mode 3 through the command line, in C MuJoCo (the session's
+    compiled simulator), equal to the same episode run directly."""
+    data._SIMULATORS["native"] = native
     out = tmp_path / "real"
-    proc = subprocess.run([sys.executable, "-m", "mjx_dlo", "generate", "--mode", "3", "--episodes", "1",
-                           "--envs", "1", "--impl", "native", "--seed", "11", "--out", str(out)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    stiffness = float(data.stiffness_of(11, [0])[0])
+    assert cli.main(["generate", "--mode", "3", "--episodes", "1", "--envs", "1", "--impl", "native", "--seed", "11",
+                     "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out.strip().splitlines()[-1])
     assert summary["episodes"] == 1 and summary["rejected"] == 0 and summary["impl"] == "native"
-    assert "episodes/s" in proc.stderr  # the progress bar
+    assert "episodes/s" in captured.err  # the progress bar
     ds = data.load(str(out))
     assert ds.features.shape == (1, 81, 75) and ds.state.shape == (1, 81, 22) and ds.action.shape == (1, 81, 4)
-    np.testing.assert_allclose(ds.stiffness, data.stiffness_of(11, [0]))
+    assert ds.stiffness[0] == stiffness
+    np.testing.assert_allclose(ds.features[0], native_episodes(3, stiffness)["features"], atol=1e-6)
     assert np.abs(ds.features[:, 0]).max() == 0.0  # displacements from t = 0
     assert np.abs(ds.features[:, -1]).max() > 0.05  # the 15 cm drag moves the cable by centimetres
     meta = ds.meta
