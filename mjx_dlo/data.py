@@ -313,7 +313,9 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
     episodes = max(episodes, int(meta.get("episodes", 0)))
     shards = [_read_shard(p) for p in _shard_files(out)]
     next_id = max((int(s["first"]) + int(s["count"]) for s in shards), default=0)
-    valid = sum(len(s["episode"]) for s in shards)
+    valid_ids = [s["episode"] for s in shards]
+    seconds = sum(float(s["seconds"]) for s in shards)
+    valid = sum(len(ids) for ids in valid_ids)
     rejected = [(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)]
     bar = Progress(episodes, "episodes", f"mode {gen.mode} ", done=min(valid, episodes), quiet=quiet)
     if valid < episodes and rollout is None:
@@ -338,6 +340,8 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
         }
         _atomic_save(os.path.join(out, f"shard-{next_id:07d}.npz"), shard)
         rejected += [(int(i), r) for i, r in zip(ids[~keep], shard["reasons"], strict=True)]
+        valid_ids.append(ids[keep])
+        seconds += float(shard["seconds"])
         valid += int(keep.sum())
         next_id += envs
         if len(rejected) > MAX_REJECTED * next_id:
@@ -346,9 +350,8 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
         bar.update(min(valid, episodes), f"({len(rejected)} rejected)")
     bar.close()
     # The dataset is the first `episodes` valid ids; rejections beyond its last id do not count.
-    last = _last_id(out, episodes)
+    last = int(np.sort(np.concatenate(valid_ids))[episodes - 1])
     counted = [(i, r) for i, r in rejected if i <= last]
-    seconds = sum(float(_read_shard(p)["seconds"]) for p in _shard_files(out))
     meta.update(
         episodes=episodes, complete=True, simulation_seconds=seconds, episodes_per_s=(last + 1) / seconds, attempted=last + 1, rejected=len(counted),
         rejected_by_reason=_by_reason(counted), rejected_ids=[i for i, _ in counted],
@@ -365,11 +368,6 @@ def _by_reason(rejected: list[tuple[int, str]]) -> dict[str, int]:
         key = "grasp slipped" if reason.startswith("grasp slipped") else reason
         counts[key] = counts.get(key, 0) + 1
     return counts
-
-
-def _last_id(out: str, episodes: int) -> int:
-    ids = np.sort(np.concatenate([_read_shard(p)["episode"] for p in _shard_files(out)]))
-    return int(ids[episodes - 1])
 
 
 # -- reading -------------------------------------------------------------------------------
