@@ -1,5 +1,9 @@
 """Evaluation entry point: `python eval.py RUN [--data DIR] [--split S] [--per-episode]`.
 
+An active-perception RUN (`train.py --envs N`) is evaluated on fresh episodes instead:
+`python eval.py RUN [--episodes 100] [--seed S] [--impl I]` rolls out the deterministic
+(mean-action) and the sampled policy and writes eval_mae / eval_rmse for each to eval.json.
+
 RUN is a `train.py --task modes` run (or a compare-modes run: each mode's estimator on its
 own data). Prints and writes MAE / RMSE on phi; by default on the test split of the data the
 run was trained on, or on all of another dataset given with --data. `--per-episode` adds
@@ -14,8 +18,8 @@ import json
 import os
 import sys
 
-from mjx_dlo.cli import UsageError, _Parser
-from mjx_dlo.errors import InputError
+from mjx_dlo.cli import UsageError, _Parser, _positive
+from mjx_dlo.errors import InputError, RunError
 
 
 def parser() -> argparse.ArgumentParser:
@@ -26,6 +30,9 @@ def parser() -> argparse.ArgumentParser:
                    help="episodes to evaluate (default: test for the run's own data, all for other data)")
     p.add_argument("--per-episode", action="store_true", help="phi and E per episode")
     p.add_argument("--out", help="JSON to write (default RUN/eval.json)")
+    p.add_argument("--episodes", type=_positive(int), default=100, help="active runs: fresh episodes per policy")
+    p.add_argument("--seed", type=int, default=12345, help="active runs: seed of the evaluation episodes")
+    p.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto", help="active runs: physics")
     return p
 
 
@@ -63,6 +70,22 @@ def evaluate_modes_run(run: str, data_dir: str | None, split: str | None, per_ep
     return result
 
 
+def _evaluate_active(args) -> int:
+    if args.data or args.split or args.per_episode:
+        raise UsageError("--data, --split and --per-episode apply to mode runs; an active run rolls out fresh episodes")
+    out = args.out or os.path.join(args.run, "eval.json")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
+        raise UsageError(f"output directory of {out} does not exist")
+    from mjx_dlo import active
+
+    result = active.evaluate(args.run, episodes=args.episodes, seed=args.seed, impl=args.impl, out=out)
+    for name in ("deterministic", "sampled"):
+        r = result[name]
+        print(f"{name} policy, {r['n']} episodes ({r['faults']} failed): MAE {r['eval_mae']:.5f}  "
+              f"RMSE {r['eval_rmse']:.5f}  (paper: MAE {active.PAPER['mae']}, RMSE {active.PAPER['rmse']})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
@@ -76,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
                     task = json.load(f).get("task")
             except (OSError, json.JSONDecodeError, AttributeError):
                 raise UsageError(f"{spec_path} is not a run description") from None
+        if task == "active":
+            return _evaluate_active(args)
         if task == "compare-modes":
             if args.data:
                 raise UsageError("--data applies to one mode's run: give RUN/modeN")
@@ -87,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or os.path.join(args.run, "eval.json")
         if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
             raise UsageError(f"output directory of {out} does not exist")
-    except (UsageError, InputError) as e:
+    except (UsageError, InputError, RunError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for name, r in results.items():

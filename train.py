@@ -3,8 +3,11 @@
     python train.py --task modes --data DIR --out RUN      one 1D CNN on one mode's dataset
     python train.py --task compare-modes --episodes N --out RUN [--sizes 250,500,...]
                                                            the paper's Sec. III-A, one command
-    python train.py --envs 256 ...                         active perception (PPO): issue 4,
-                                                           not built yet (says so, exit 2)
+    python train.py --envs 256 [--episodes N --out RUN --seed S --impl warp]
+                                                           active perception (PPO, Sec. II-C):
+                                                           behaviour cloning, estimator
+                                                           pretraining, joint training
+    python train.py --envs 256 --out RUN --resume          continue RUN from its last checkpoint
 
 Bad input gets one line on stderr and exit status 2.
 """
@@ -16,7 +19,7 @@ import json
 import sys
 
 from mjx_dlo.cli import UsageError, _Parser, _positive
-from mjx_dlo.errors import InputError
+from mjx_dlo.errors import InputError, RunError
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -32,9 +35,10 @@ def _sizes(text: str) -> tuple[int, ...]:
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=("modes", "compare-modes", "active"), default="active")
-    p.add_argument("--out", help="run directory to write")
+    p.add_argument("--out", help="run directory to write (active: default runs/active)")
     p.add_argument("--data", help="dataset directory (--task modes)")
-    p.add_argument("--episodes", type=_positive(int), help="episodes per mode (--task compare-modes)")
+    p.add_argument("--episodes", type=_positive(int),
+                   help="episodes per mode (compare-modes); phase-3 training episodes (active, default 20000)")
     p.add_argument("--sizes", type=_sizes, default=(), help="training-set sizes for learning curves, e.g. 250,500,1000")
     p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
@@ -45,24 +49,42 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_positive(int), default=64)
     p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size")
     p.add_argument("--seed", type=int, default=0, help="split, initial weights and minibatch order")
+    p.add_argument("--resume", action="store_true", help="active: continue the run in --out from its last checkpoint")
+    p.add_argument("--checkpoint-every", type=_positive(int), default=2048,
+                   help="active: phase-3 episodes between checkpoints")
+    p.add_argument("--episodes-per-update", type=_positive(int), default=32,
+                   help="active: episodes per PPO update (paper: 32); --envs must be a multiple")
+    p.add_argument("--time-limit", type=_positive(float),
+                   help="active: stop with a checkpoint before an iteration that would end after this many seconds")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run of another config")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
+
+
+def _active(args) -> dict:
+    if args.impl == "native":
+        raise UsageError("--impl native (MuJoCo's C engine) cannot run inside the compiled training step; "
+                         "use auto, jax or warp")
+    from mjx_dlo.active import ActiveConfig, train
+
+    config = ActiveConfig(envs=args.envs, episodes=args.episodes or 20000, seed=args.seed,
+                          checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update)
+    return train(args.out or "runs/active", config, impl=args.impl, resume=args.resume, overwrite=args.overwrite,
+                 quiet=args.quiet, time_limit=args.time_limit)
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         if args.task == "active":
-            raise UsageError("active-perception training (PPO) is not implemented yet (issue 4); "
-                             "use --task modes or --task compare-modes")
-        if not args.out:
+            result = _active(args)
+        elif not args.out:
             raise UsageError("--out RUN is required")
         from mjx_dlo.supervised import TrainConfig
 
         config = TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
                              seed=args.seed)
-        if args.task == "modes":
+        elif args.task == "modes":
             if not args.data:
                 raise UsageError("--task modes needs --data DIR (a dataset of `python -m mjx_dlo generate`)")
             from mjx_dlo.supervised import train_run
@@ -76,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             result = compare_modes(args.out, args.episodes, config, impl=args.impl, envs=args.envs,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
                                    quiet=args.quiet, overwrite=args.overwrite)
-    except (UsageError, InputError) as e:
+    except (UsageError, InputError, RunError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(result))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 
 from mjx_dlo import probes
@@ -42,13 +43,34 @@ def physical_action(action: jax.Array) -> jax.Array:
     return jnp.concatenate([(a[:1] + 1.0) / 2.0, a[1:] * MAX_STEP])
 
 
+def policy_action(physical: np.ndarray) -> np.ndarray:
+    """Inverse of `physical_action`: [gripper in [0, 1], dx, dy, dz in metres] -> [-1, 1]^4."""
+    physical = np.asarray(physical, np.float32)
+    if np.abs(physical[..., 1:]).max(initial=0.0) > MAX_STEP + 1e-6:
+        raise ValueError(f"a displacement exceeds the action bound of {MAX_STEP} m per step")
+    return np.concatenate([2.0 * physical[..., :1] - 1.0, physical[..., 1:] / MAX_STEP], axis=-1)
+
+
 class ActiveProbe(Env):
     def __init__(self, impl: str = "auto", nworld: int | None = None, cable: Cable = CABLE, scene: Scene = SCENE,
                  panda: Panda = PANDA, probe: Probe = PROBE):
         self.sim = Simulator(impl=impl, cable=cable, scene=scene, panda=panda, probe=probe, nworld=nworld)
         start = probes.plan(2, cable, scene, probe)  # Mode 2's start: above the midpoint, free ends
         self._q0, self._tcp0 = jnp.asarray(start["q0"]), jnp.asarray(start["tcp0"])
+        self._script = start["actions"][:-1]  # the last row starts no interval
         self.episode_steps = probe.steps - 1
+        self.substeps = scene.substeps
+
+    @property
+    def spec(self) -> dict:
+        """What identifies this environment in a run directory."""
+        return {"name": NAME, "version": VERSION, "impl": self.sim.impl, "episode_steps": self.episode_steps,
+                "substeps": self.substeps, "timestep": self.sim.scene.timestep}
+
+    def demonstration(self) -> np.ndarray:
+        """Mode 2's scripted probe in this environment's action units (T, 4): the episodes of
+        behaviour cloning (it starts where Mode 2 starts, so replaying it is Mode 2)."""
+        return policy_action(self._script)
 
     @property
     def observation_size(self) -> int:

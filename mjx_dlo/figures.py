@@ -80,3 +80,27 @@ def learning_curves(sizes: dict[int, list[tuple[int, float]]], path: str) -> Non
     ax.set_xticklabels([str(n) for n in ticks])
     ax.legend()
     _save(fig, path)
+
+
+def training_curves(rows: list[dict], window: int, path: str, paper: dict) -> None:
+    """Fig. 3: moving averages of the estimator's MAE and RMSE on phi over phase-3 episodes,
+    each iteration's fresh episodes scored before the estimator learns from them."""
+    from mjx_dlo.active import moving_average
+
+    plt = _pyplot()
+    episodes = np.array([float(r["episodes"]) for r in rows])
+    mae = moving_average(np.array([float(r["mae"]) for r in rows]), window)
+    rmse = np.sqrt(moving_average(np.array([float(r["rmse"]) for r in rows]) ** 2, window))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, y, name, key in ((axes[0], mae, "MAE", "mae"), (axes[1], rmse, "RMSE", "rmse")):
+        ax.plot(episodes, y, lw=1.5, label="mjx_dlo")
+        ax.axhline(paper[key], color="k", ls="--", lw=1, label=f"paper, after {paper['episodes']:,} episodes")
+        ax.set_xlabel("phase-3 episodes")
+        ax.set_ylabel(f"{name} on $\\phi$ (moving average)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    axes[0].set_title("(a) MAE")
+    axes[1].set_title("(b) RMSE")
+    _save(fig, path)
+    plt.close(fig)

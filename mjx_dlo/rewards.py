@@ -6,8 +6,7 @@ PPO needs step rewards, so the episode-level part (w_est r_est g - r_idle) is sp
 over the last `est_fraction` of the steps (paper: 10%), and the shaping terms are rewarded
 where they happen. Every coefficient lives in `RewardConfig`.
 
-This is the reward of the active-perception loop (issue 4); the environment and the PPO
-loop that use it are not built yet.
+`mjx_dlo.active` assigns these rewards inside its compiled training step.
 """
 
 from __future__ import annotations

@@ -1,0 +1,717 @@
+"""Active perception (paper Sec. II-C): PPO learns how to probe a free cable so that a
+trajectory estimator can read its stiffness. Read top to bottom:
+
+  ActiveConfig         every setting, one docstring each;
+  Learner              everything that changes during training, one pytree (checkpointed whole);
+  Trainer              the compiled pieces: `collect` (roll out a batch of episodes, policy or
+                       script), `iteration` (phase 3's whole step: roll out every env for an
+                       episode, gate and assign eq. 2's rewards with the current estimator,
+                       insert into the replay buffer, update the estimator from it, update PPO),
+                       and the phase 1-2 fits. Each is one `jax.jit` over a `shard_map` across
+                       all local devices: every device simulates envs / devices episodes,
+                       gradients are summed across devices, the parameters stay replicated;
+  train                the host loop: phases 1-2 once, then iterations, checkpoints every K
+                       episodes, `--resume`, CSV and TensorBoard logs, Fig. 3;
+  evaluate             100 fresh episodes, deterministic and sampled policy -> eval.json.
+
+How the paper's schedule maps onto a batch: one iteration rolls out `envs` episodes at once;
+its transitions are split into envs / episodes_per_update groups of 32 episodes (2,560
+transitions), and each group gets one PPO update of 4 epochs x 40 minibatches of 64
+transitions, one after the other. So the number of updates per episode, their size and
+their minibatches are the paper's for any number of envs; only the policy that collected a
+group is up to envs / 32 updates old (PPO's importance ratio and clipping account for that).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import math
+import os
+import shutil
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training.acme import specs
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from models.policy import make_ppo_networks
+from models.trajectory import TrajectoryEstimator
+from mjx_dlo import ppo, replay, rewards
+from mjx_dlo.errors import InputError, RunError
+from mjx_dlo.progress import Progress
+
+AXIS = "data"
+RUN_SCHEMA = 1
+PAPER = {"mae": 0.0192, "rmse": 0.0252, "episodes": 60000}
+WINDOW_EPISODES = 1000
+"""Episodes in the moving averages of Fig. 3 and of the logs."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ActiveConfig:
+    envs: int = 256
+    """Episodes simulated at once (over all devices); one iteration is one episode of each."""
+    episodes: int = 20000
+    """Phase-3 (joint training) episodes; rounded up to whole iterations (paper: 60,000)."""
+    seed: int = 0
+    """Seeds the initial weights, every rollout's stiffnesses and action noise, minibatches."""
+    bc_episodes: int = 50
+    """Phase 1: scripted Mode-2 episodes for behaviour cloning (paper: 50)."""
+    bc_steps: int = 1000
+    """Full-batch Adam steps of behaviour cloning."""
+    bc_lr: float = 1e-3
+    """Adam step size of behaviour cloning."""
+    bc_std: float = 0.1
+    """Action noise (std of the pre-tanh Gaussian) that behaviour cloning leaves the policy
+    with: the script is deterministic, so cloning fits the mean and sets the exploration."""
+    pretrain_episodes: int = 200
+    """Phase 2: episodes of the cloned policy on which the estimator is pretrained (paper: 200)."""
+    pretrain_steps: int = 2000
+    """Estimator minibatch steps of phase 2."""
+    buffer: int = 20000
+    """Replay buffer capacity [episodes] of the estimator (paper: 20,000)."""
+    estimator_lr: float = 5e-4
+    """Adam step size of the estimator."""
+    estimator_batch: int = 256
+    """Episodes per estimator minibatch."""
+    estimator_replay: float = 64.0
+    """Estimator minibatch samples per new episode: each iteration takes
+    ceil(envs * estimator_replay / estimator_batch) estimator steps."""
+    episodes_per_update: int = 32
+    """Episodes per PPO update (paper: an update every 32 episodes)."""
+    epochs: int = 4
+    """PPO epochs per update (paper: 4)."""
+    minibatch: int = 64
+    """Transitions per PPO minibatch (paper: batch size 64)."""
+    policy_lr: float = 3e-4
+    """Adam step size of the policy (paper: 3e-4)."""
+    value_lr: float = 1e-3
+    """Adam step size of the value function (paper: 1e-3)."""
+    gamma: float = 0.99
+    """Discount (paper: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper: 0.95)."""
+    clip: float = 0.2
+    """PPO ratio clipping (the paper gives none; the PPO paper's 0.2)."""
+    entropy_cost: float = 1e-3
+    """Weight of the entropy bonus."""
+    value_cost: float = 0.5
+    """Weight of the value loss in the summed loss (separate step sizes apply per network)."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip of the PPO and estimator updates."""
+    checkpoint_every: int = 2048
+    """Phase-3 episodes between checkpoints (rounded up to whole iterations): a killed run
+    loses at most this many."""
+    reward: rewards.RewardConfig = rewards.RewardConfig()
+    """Coefficients of eq. (2)."""
+
+    def __post_init__(self):
+        for name in ("envs", "episodes", "bc_episodes", "bc_steps", "pretrain_episodes", "pretrain_steps", "buffer",
+                     "estimator_batch", "episodes_per_update", "epochs", "minibatch", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"{name} must be at least 1")
+        if self.envs % self.episodes_per_update:
+            raise InputError(f"--envs {self.envs} is not a multiple of the episodes per PPO update "
+                             f"({self.episodes_per_update}); pick a multiple or pass --episodes-per-update")
+        if self.buffer < self.envs:
+            raise InputError(f"the replay buffer ({self.buffer}) must hold at least one iteration ({self.envs})")
+
+    @property
+    def iterations(self) -> int:
+        return math.ceil(self.episodes / self.envs)
+
+    @property
+    def updates_per_iteration(self) -> int:
+        return self.envs // self.episodes_per_update
+
+    @property
+    def estimator_steps(self) -> int:
+        return math.ceil(self.envs * self.estimator_replay / self.estimator_batch)
+
+    @property
+    def checkpoint_iterations(self) -> int:
+        return math.ceil(self.checkpoint_every / self.envs)
+
+
+@struct.dataclass
+class Learner:
+    """The whole training state, replicated across devices except the buffer (sharded)."""
+
+    agent: ppo_losses.PPONetworkParams  # policy and value parameters
+    agent_opt: optax.OptState
+    normaliser: running_statistics.RunningStatisticsState  # the policy's observation statistics
+    estimator: dict
+    estimator_opt: optax.OptState
+    estimator_norm: dict  # per-channel mean, std of the estimator's input (fitted in phase 2)
+    buffer: replay.Buffer
+    key: jax.Array  # raw uint32 key data, so that orbax stores it
+    iteration: jax.Array  # () phase-3 iterations done
+    episodes: jax.Array  # () phase-3 episodes done (drives the shaping's annealing)
+
+
+def trajectory(obs: jax.Array, action: jax.Array) -> jax.Array:
+    """The estimator's input (..., T + 1, 97 + 4): each record with the action issued right
+    after it; the last record starts no interval (zero action), as in the datasets."""
+    pad = jnp.zeros((*action.shape[:-2], 1, action.shape[-1]), action.dtype)
+    return jnp.concatenate([obs, jnp.concatenate([action, pad], axis=-2)], axis=-1)
+
+
+def _weighted(x, w):
+    return jax.lax.psum(jnp.sum(w * x), AXIS) / jnp.maximum(jax.lax.psum(jnp.sum(w), AXIS), 1.0)
+
+
+class Trainer:
+    """The compiled pieces of active perception for one environment, config and device mesh."""
+
+    def __init__(self, env, config: ActiveConfig, devices=None):
+        devices = list(devices if devices is not None else jax.devices())
+        n = len(devices)
+        for what, value in (("--envs", config.envs), ("episodes per update", config.episodes_per_update),
+                            ("PPO minibatch", config.minibatch), ("estimator batch", config.estimator_batch),
+                            ("replay buffer", config.buffer)):
+            if value % n:
+                raise InputError(f"{what} ({value}) must be a multiple of the {n} devices")
+        self.env, self.config, self.devices = env, config, devices
+        self.mesh = Mesh(np.array(devices), (AXIS,))
+        self.local_envs = config.envs // n
+        self.steps = env.episode_steps
+        self.network = make_ppo_networks(env.observation_size, env.action_size,
+                                         preprocess_observations_fn=running_statistics.normalize)
+        self.estimator_model = TrajectoryEstimator(max_steps=max(81, self.steps + 1))
+        self.agent_optimizer = optax.multi_transform(
+            {"policy": optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.policy_lr)),
+             "value": optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.value_lr))},
+            lambda p: ppo_losses.PPONetworkParams(policy=jax.tree.map(lambda _: "policy", p.policy),
+                                                    value=jax.tree.map(lambda _: "value", p.value)))
+        self.estimator_optimizer = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.estimator_lr))
+        self.demo = jnp.asarray(env.demonstration(), jnp.float32)  # (T, 4) scripted Mode 2, policy units
+
+    # -- sharding ----------------------------------------------------------------------------
+    def _spec(self, learner: Learner):
+        spec = jax.tree.map(lambda _: P(), learner)
+        return spec.replace(buffer=jax.tree.map(lambda _: P(AXIS), learner.buffer))
+
+    def _sharded(self, fn, in_specs, out_specs):
+        return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False))
+
+    def place(self, learner: Learner) -> Learner:
+        shardings = jax.tree.map(lambda s: NamedSharding(self.mesh, s), self._spec(learner))
+        return jax.device_put(learner, shardings)
+
+    def abstract(self) -> Learner:
+        """Shapes, dtypes and shardings of a Learner, for restoring a checkpoint."""
+        template = jax.eval_shape(self.init, jax.random.key(0))
+        shardings = jax.tree.map(lambda s: NamedSharding(self.mesh, s), self._spec(template))
+        return jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template, shardings)
+
+    # -- state -------------------------------------------------------------------------------
+    def init(self, key: jax.Array) -> Learner:
+        k_policy, k_value, k_est, key = jax.random.split(key, 4)
+        agent = ppo_losses.PPONetworkParams(policy=self.network.policy_network.init(k_policy),
+                                              value=self.network.value_network.init(k_value))
+        dim = self.env.observation_size + self.env.action_size
+        estimator = self.estimator_model.init(k_est, jnp.zeros((1, self.steps + 1, dim)))
+        n = len(self.devices)
+        buffer = replay.empty(self.config.buffer, self.steps + 1, dim, shards=n)
+        return Learner(
+            agent=agent, agent_opt=self.agent_optimizer.init(agent),
+            normaliser=running_statistics.init_state(specs.Array((self.env.observation_size,), jnp.float32)),
+            estimator=estimator, estimator_opt=self.estimator_optimizer.init(estimator),
+            estimator_norm={"mean": jnp.zeros(dim), "std": jnp.ones(dim)}, buffer=buffer,
+            key=jax.random.key_data(key), iteration=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32))
+
+    # -- rollouts (per device) ---------------------------------------------------------------
+    def _rollout(self, agent, normaliser, key, noise, scripted):
+        """One episode in each of this device's envs. noise scales the policy's Gaussian (0 =
+        its mean, the deterministic policy); scripted (a 0/1 flag) replays the Mode-2 script
+        instead. Returns per-episode arrays, batch first, with a validity flag."""
+        env, dist = self.env, self.network.parametric_action_distribution
+        k_reset, key = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, self.local_envs))
+        script_raw = jnp.arctanh(jnp.clip(self.demo, -0.999, 0.999))
+
+        def control_step(carry, t):
+            state, key = carry
+            key, k = jax.random.split(key)
+            logits = self.network.policy_network.apply(normaliser, agent.policy, state.obs)
+            gaussian = dist.create_dist(logits)
+            raw = gaussian.loc + noise * gaussian.scale * jax.random.normal(k, gaussian.loc.shape)
+            raw = jnp.where(scripted, jnp.broadcast_to(script_raw[t], raw.shape), raw)
+            action = dist.postprocess(raw)
+            record = {"obs": state.obs, "raw_action": raw, "log_prob": dist.log_prob(logits, raw), "action": action,
+                      "std": gaussian.scale, **_physics(state)}
+            return (jax.vmap(env.step)(state, action), key), record
+
+        (final, _), rec = jax.lax.scan(control_step, (state, key), jnp.arange(self.steps))
+        rec = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)  # (envs, T, ...)
+        for name, last in {"obs": final.obs, **_physics(final)}.items():  # the 81st record
+            rec[name] = jnp.concatenate([rec[name], last[:, None]], axis=1)
+        rec["phi"] = state.info["phi"]
+        finite = [jnp.all(jnp.isfinite(v.reshape(v.shape[0], -1)), axis=1) for k, v in rec.items() if k != "phi"]
+        rec["valid"] = functools.reduce(jnp.logical_and, finite)
+        # A failed episode is zeroed here, before anything reads it: no NaN reaches a buffer,
+        # a statistic or a gradient; its weight is 0 everywhere.
+        return {k: (v if k in ("phi", "valid") else
+                    jnp.where(rec["valid"].reshape(-1, *([1] * (v.ndim - 1))), v, 0.0)) for k, v in rec.items()}
+
+    def _estimate(self, learner: Learner, traj: jax.Array) -> jax.Array:
+        norm = learner.estimator_norm
+        return self.estimator_model.apply(learner.estimator, (traj - norm["mean"]) / norm["std"])
+
+    def _estimator_steps(self, learner: Learner, key, steps: int):
+        """`steps` estimator minibatch steps on the replay buffer (MSE on phi); mean loss."""
+        batch = self.config.estimator_batch // len(self.devices)
+
+        def loss_fn(params, traj, phi, weight):
+            pred = self._estimate(learner.replace(estimator=params), traj)
+            total = jnp.maximum(jax.lax.psum(jnp.sum(weight), AXIS), 1.0)
+            return jnp.sum(weight * (pred - phi) ** 2) / total
+
+        def body(carry, k):
+            params, opt = carry
+            traj, phi, weight = replay.sample(learner.buffer, k, batch)
+            value, grad = jax.value_and_grad(loss_fn)(params, traj, phi, weight)
+            grad = jax.lax.psum(grad, AXIS)
+            updates, opt = self.estimator_optimizer.update(grad, opt, params)
+            return (optax.apply_updates(params, updates), opt), jax.lax.psum(value, AXIS)
+
+        (params, opt), losses = jax.lax.scan(body, (learner.estimator, learner.estimator_opt),
+                                             jax.random.split(key, steps))
+        return learner.replace(estimator=params, estimator_opt=opt), jnp.mean(losses)
+
+    def _device_key(self, key):
+        return jax.random.fold_in(jax.random.wrap_key_data(key), jax.lax.axis_index(AXIS))
+
+    # -- phase 3: the whole training step ------------------------------------------------------
+    def _iteration(self, learner: Learner):
+        cfg = self.config
+        key, next_key = jax.random.split(jax.random.wrap_key_data(learner.key))  # replicated
+        k_roll, k_est, k_ppo = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)), 3)
+        ep = self._rollout(learner.agent, learner.normaliser, k_roll, 1.0, False)
+        valid = ep["valid"].astype(jnp.float32)
+        traj = trajectory(ep["obs"], ep["action"])
+
+        # Eq. (2) with the current estimator, then the estimator learns from the new episodes.
+        phi_pred = self._estimate(learner, traj)
+        reward, parts = rewards.batched_episode_rewards(ep["tcp"], ep["nodes"], ep["opening"], phi_pred, ep["phi"],
+                                                        learner.episodes, cfg.reward)
+        reward = reward * valid[:, None]
+        error = phi_pred - ep["phi"]
+        metrics = {"mae": _weighted(jnp.abs(error), valid), "rmse": jnp.sqrt(_weighted(error**2, valid)),
+                   "return": _weighted(jnp.sum(reward, axis=1), valid),
+                   **{k: _weighted(v, valid) for k, v in parts.items()},
+                   "action_std": _weighted(jnp.mean(ep["std"], axis=(1, 2)), valid),
+                   "faults": jax.lax.psum(jnp.sum(1.0 - valid), AXIS)}
+        learner = learner.replace(buffer=replay.add(learner.buffer, traj, ep["phi"], ep["valid"]))
+        learner, metrics["estimator_loss"] = self._estimator_steps(learner, k_est, cfg.estimator_steps)
+
+        # PPO: the observation statistics first (as Brax does), then one update per group.
+        steps_valid = jnp.repeat(valid, self.steps + 1).reshape(valid.shape[0], self.steps + 1)
+        normaliser = running_statistics.update(learner.normaliser, ep["obs"], weights=steps_valid,
+                                               pmap_axis_name=AXIS)
+        groups = cfg.updates_per_iteration
+        group = lambda x: x.reshape(groups, x.shape[0] // groups, *x.shape[1:])  # noqa: E731
+        batch = ppo.Batch(obs=group(ep["obs"]), raw_action=group(ep["raw_action"]), log_prob=group(ep["log_prob"]),
+                          reward=group(reward), weight=group(valid))
+
+        def one_update(carry, data):
+            agent, opt, key = carry
+            key, k = jax.random.split(key)
+            agent, opt, m = ppo.update(
+                agent, opt, self.agent_optimizer, self.network, normaliser, ppo.Batch(*data), k,
+                epochs=cfg.epochs, minibatch=cfg.minibatch // len(self.devices), gamma=cfg.gamma,
+                lam=cfg.gae_lambda, clip=cfg.clip, entropy_cost=cfg.entropy_cost, value_cost=cfg.value_cost,
+                axis=AXIS)
+            return (agent, opt, key), m
+
+        fields = (batch.obs, batch.raw_action, batch.log_prob, batch.reward, batch.weight)
+        (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
+                                                          fields)
+        metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
+        learner = learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser,
+                                  key=jax.random.key_data(next_key), iteration=learner.iteration + 1,
+                                  episodes=learner.episodes + cfg.envs)
+        return learner, metrics
+
+    @functools.cached_property
+    def iteration(self):
+        """Learner -> (Learner, metrics): phase 3's compiled step, no host round trip inside."""
+        template = jax.eval_shape(self.init, jax.random.key(0))
+        spec = self._spec(template)
+        return jax.jit(jax.shard_map(self._iteration, mesh=self.mesh, in_specs=(spec,), out_specs=(spec, P()),
+                                     check_vma=False), donate_argnums=0)
+
+    @functools.cached_property
+    def collect(self):
+        """(agent, normaliser, key, noise, scripted) -> one episode per env, sharded by env."""
+
+        def fn(agent, normaliser, key, noise, scripted):
+            return self._rollout(agent, normaliser, self._device_key(key), noise, scripted)
+
+        return self._sharded(fn, (P(), P(), P(), P(), P()), P(AXIS))
+
+    def episodes(self, learner: Learner, key: jax.Array, n: int, noise: float, scripted: bool = False) -> dict:
+        """n episodes on the host (whole batches of envs, the extra ones dropped)."""
+        out = []
+        for k in jax.random.split(key, math.ceil(n / self.config.envs)):
+            out.append(jax.device_get(self.collect(learner.agent, learner.normaliser, jax.random.key_data(k),
+                                                   jnp.float32(noise), jnp.asarray(scripted))))
+        return {name: np.concatenate([o[name] for o in out])[:n] for name in out[0]}
+
+    # -- phases 1 and 2 ------------------------------------------------------------------------
+    def clone(self, learner: Learner, obs: np.ndarray) -> tuple[Learner, float]:
+        """Phase 1: behaviour cloning of the Mode-2 script from its episodes' observations
+        (E, T + 1, 97): the policy's mean is fitted to the script (MSE after tanh) and its
+        std pulled to `bc_std`; the observation statistics start from these episodes."""
+        cfg = self.config
+        normaliser = running_statistics.update(learner.normaliser, jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1]))
+        x = jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1])
+        target = jnp.tile(self.demo, (obs.shape[0], 1))
+        dist = self.network.parametric_action_distribution
+        optimizer = optax.adam(cfg.bc_lr)
+
+        def loss_fn(policy):
+            gaussian = dist.create_dist(self.network.policy_network.apply(normaliser, policy, x))
+            return jnp.mean((jnp.tanh(gaussian.loc) - target) ** 2) + jnp.mean((gaussian.scale - cfg.bc_std) ** 2)
+
+        @jax.jit
+        def fit(policy):
+            def body(_, carry):
+                policy, opt = carry
+                grad = jax.grad(loss_fn)(policy)
+                updates, opt = optimizer.update(grad, opt, policy)
+                return optax.apply_updates(policy, updates), opt
+
+            policy, _ = jax.lax.fori_loop(0, cfg.bc_steps, body, (policy, optimizer.init(policy)))
+            return policy, loss_fn(policy)
+
+        policy, final = fit(learner.agent.policy)
+        agent = learner.agent.replace(policy=policy)
+        return learner.replace(agent=agent, agent_opt=self.agent_optimizer.init(agent), normaliser=normaliser), \
+            float(final)
+
+    def pretrain(self, learner: Learner, ep: dict, std_floor: float = 1e-4) -> tuple[Learner, float]:
+        """Phase 2: the estimator's input statistics from these episodes, the episodes into the
+        replay buffer, then `pretrain_steps` estimator steps on it."""
+        traj = np.asarray(trajectory(jnp.asarray(ep["obs"]), jnp.asarray(ep["action"])))
+        keep = ep["valid"].astype(bool)
+        flat = traj[keep].reshape(-1, traj.shape[-1]).astype(np.float64)
+        norm = {"mean": jnp.asarray(flat.mean(0), jnp.float32),
+                "std": jnp.asarray(np.maximum(flat.std(0), std_floor), jnp.float32)}
+        learner = learner.replace(estimator_norm=norm)
+        n = len(self.devices)
+        pad = -len(traj) % n  # whole shards: padded with invalid rows
+        rows = {"traj": np.concatenate([traj, np.zeros((pad, *traj.shape[1:]), np.float32)]),
+                "phi": np.concatenate([ep["phi"], np.zeros(pad, np.float32)]),
+                "valid": np.concatenate([keep, np.zeros(pad, bool)])}
+        spec = self._spec(learner)
+        insert = self._sharded(lambda lr, t, p, v: lr.replace(buffer=replay.add(lr.buffer, t, p, v)),
+                               (spec, P(AXIS), P(AXIS), P(AXIS)), spec)
+        learner = insert(learner, rows["traj"], rows["phi"], rows["valid"])
+        key = jax.random.fold_in(jax.random.wrap_key_data(learner.key), 2)
+
+        def fit(lr, key):
+            return self._estimator_steps(lr, self._device_key(key), self.config.pretrain_steps)
+
+        learner, loss = self._sharded(fit, (spec, P()), (spec, P()))(learner, jax.random.key_data(key))
+        return learner, float(loss)
+
+    def predict(self, learner: Learner, ep: dict) -> np.ndarray:
+        traj = trajectory(jnp.asarray(ep["obs"]), jnp.asarray(ep["action"]))
+        return np.asarray(jax.jit(self._estimate)(learner, traj))
+
+
+def _physics(state) -> dict:
+    """What eq. (2) reads from the environment: TCP, tracked nodes, gripper opening."""
+    return {"tcp": state.info["tcp"], "nodes": state.info["nodes"], "opening": state.info["opening"]}
+
+
+# -- the run directory ---------------------------------------------------------------------------
+HISTORY_FIELDS = ("iteration", "episodes", "mae", "rmse", "return", "shape", "beta", "gate", "r_est", "idle",
+                  "midpoint_displacement", "faults", "estimator_loss", "policy_loss", "value_loss", "entropy",
+                  "approx_kl", "clip_fraction", "action_std", "seconds")
+
+
+def _spec_of(config: ActiveConfig, env, devices: int) -> dict:
+    spec = dataclasses.asdict(config)
+    spec.pop("episodes")  # a resumed run may be extended
+    return {"task": "active", "schema": RUN_SCHEMA, "config": spec, "environment": getattr(env, "spec", {}),
+            "devices": devices}
+
+
+def _read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def _write_json(path, obj):
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def _first_difference(a, b, prefix=""):
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            d = _first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
+            if d:
+                return d
+        return None
+    return None if a == b else f"{prefix[:-1]} ({a!r} in the run, {b!r} now)"
+
+
+class _Checkpoints:
+    def __init__(self, run: str):
+        import orbax.checkpoint as ocp
+
+        self.manager = ocp.CheckpointManager(os.path.abspath(os.path.join(run, "checkpoints")),
+                                             options=ocp.CheckpointManagerOptions(max_to_keep=2))
+        self._ocp = ocp
+
+    def latest(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, step: int, learner: Learner, extra: dict) -> None:
+        ocp = self._ocp
+        self.manager.save(step, args=ocp.args.Composite(learner=ocp.args.StandardSave(learner),
+                                                        extra=ocp.args.JsonSave(extra)))
+        self.manager.wait_until_finished()
+
+    def restore(self, abstract: Learner, step: int | None = None) -> tuple[Learner, dict]:
+        ocp = self._ocp
+        step = self.latest() if step is None else step
+        out = self.manager.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(abstract),
+                                                                 extra=ocp.args.JsonRestore()))
+        return out["learner"], dict(out["extra"])
+
+
+def _history_rows(path: str, upto: int) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [r for r in csv.DictReader(f) if int(r["iteration"]) <= upto]
+
+
+def _write_history(path: str, rows: list[dict]) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def make_env(impl: str, envs_per_device: int):
+    from mjx_dlo.env import ActiveProbe
+
+    return ActiveProbe(impl=impl, nworld=envs_per_device)
+
+
+def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
+          quiet: bool = False, time_limit: float | None = None, devices=None) -> dict:
+    """Phases 1-3 into the run directory `out`; returns the summary (also metrics.json).
+
+    A run directory that exists needs `resume` (continue from its last checkpoint: the same
+    numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
+    checkpoint, before an iteration that would not finish in time (status 'paused')."""
+    started = time.time()
+    devices = list(devices if devices is not None else jax.devices())
+    env = env if env is not None else make_env(impl, config.envs // len(devices))
+    trainer = Trainer(env, config, devices)
+    spec = _spec_of(config, env, len(devices))
+    run_json = os.path.join(out, "run.json")
+    if os.path.exists(out) and os.listdir(out):
+        if overwrite:
+            shutil.rmtree(out)
+        elif not os.path.exists(run_json):
+            raise InputError(f"{out} exists and is not an active-perception run; pick another --out")
+        elif not resume:
+            raise InputError(f"{out} holds a run already: pass --resume to continue it or --overwrite to start over")
+        else:
+            diff = _first_difference(_read_json(run_json), spec)
+            if diff:
+                raise InputError(f"{out} was trained with another setting: {diff}; use another --out or --overwrite")
+    os.makedirs(out, exist_ok=True)
+    _write_json(run_json, spec)
+    ckpt = _Checkpoints(out)
+    history_path = os.path.join(out, "history.csv")
+    log = (lambda *a: None) if quiet else (lambda msg: print(msg, flush=True))
+
+    if ckpt.latest() is not None:
+        learner, extra = ckpt.restore(trainer.abstract())
+        log(f"resumed at iteration {int(learner.iteration)} ({int(learner.episodes)} phase-3 episodes)")
+    else:
+        learner = trainer.place(trainer.init(jax.random.key(config.seed)))
+        extra = {"seconds": {}, "faults": 0}
+        t0 = time.time()
+        k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
+        demo = trainer.episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
+        learner, bc_loss = trainer.clone(learner, demo["obs"][demo["valid"].astype(bool)])
+        learner = trainer.place(learner)
+        extra["seconds"]["behaviour_cloning"] = time.time() - t0
+        log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} scripted episodes, loss {bc_loss:.5f}")
+        t0 = time.time()
+        pre = trainer.episodes(learner, k_pre, config.pretrain_episodes, 1.0)
+        learner, est_loss = trainer.pretrain(learner, pre)
+        pred = trainer.predict(learner, pre)
+        extra["seconds"]["estimator_pretraining"] = time.time() - t0
+        extra["pretrain"] = {"loss": est_loss, "train_mae": float(np.mean(np.abs(pred - pre["phi"])[pre["valid"]]))}
+        extra["faults"] = int((~demo["valid"].astype(bool)).sum() + (~pre["valid"].astype(bool)).sum())
+        log(f"phase 2: estimator pretrained on {int(pre['valid'].sum())} episodes, loss {est_loss:.5f}")
+        ckpt.save(0, learner, extra)
+
+    start_iteration = int(learner.iteration)
+    rows = _history_rows(history_path, start_iteration)
+    _write_history(history_path, rows)
+    from tensorboardX import SummaryWriter
+
+    board = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=start_iteration + 1)
+    bar = Progress(config.iterations, "iterations", label="phase 3 ", done=start_iteration, quiet=quiet)
+    status, last = "finished", None
+    window = max(1, round(WINDOW_EPISODES / config.envs))
+    phase3 = extra["seconds"].get("joint_training", 0.0)
+    if int(learner.iteration) < config.iterations:
+        t0 = time.time()  # compiled ahead, so that iteration times are run times
+        step = trainer.iteration.lower(learner).compile()
+        extra["seconds"]["compile_iteration"] = extra["seconds"].get("compile_iteration", 0.0) + time.time() - t0
+        log(f"phase 3: training step compiled in {time.time() - t0:.1f} s")
+    while int(learner.iteration) < config.iterations:
+        if time_limit is not None and last is not None and time.time() - started + last > time_limit:
+            status = "paused"
+            break
+        t0 = time.time()
+        learner, metrics = step(learner)
+        metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        last = time.time() - t0
+        phase3 += last
+        i = int(learner.iteration)
+        row = {"iteration": i, "episodes": int(learner.episodes), "seconds": round(last, 4), **metrics}
+        rows.append(row)
+        extra["faults"] = int(extra["faults"] + metrics["faults"])
+        for k, v in metrics.items():
+            board.add_scalar(f"active/{k}", v, i)
+        recent = rows[-window:]  # Fig. 3's moving averages, as they stand
+        board.add_scalar("active/mae_moving", float(np.mean([float(r["mae"]) for r in recent])), i)
+        board.add_scalar("active/rmse_moving", float(np.sqrt(np.mean([float(r["rmse"]) ** 2 for r in recent]))), i)
+        bar.update(i, f"MAE {metrics['mae']:.4f} gate {metrics['gate']:.2f}")
+        if i % config.checkpoint_iterations == 0 or i == config.iterations:
+            _write_history(history_path, rows)
+            extra["seconds"]["joint_training"] = phase3
+            ckpt.save(i, learner, extra)
+    bar.close()
+    board.close()
+    if status == "paused" and (not rows or int(rows[-1]["iteration"]) != ckpt.latest()):
+        extra["seconds"]["joint_training"] = phase3
+        ckpt.save(int(learner.iteration), learner, extra)
+    _write_history(history_path, rows)
+    summary = summarise(out, config, env, extra, status)
+    log(f"{status}: {summary['episodes']} phase-3 episodes; MAE {summary['moving_mae']:.4f}, "
+        f"RMSE {summary['moving_rmse']:.4f} (moving averages over the last {summary['window']} episodes)")
+    return summary
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to `window` values (shorter at the start)."""
+    c = np.cumsum(np.concatenate([[0.0], x]))
+    i = np.arange(1, len(x) + 1)
+    return (c[i] - c[np.maximum(i - window, 0)]) / np.minimum(i, window)
+
+
+def summarise(out: str, config: ActiveConfig, env, extra: dict, status: str,
+              window_episodes: int = WINDOW_EPISODES) -> dict:
+    with open(os.path.join(out, "history.csv")) as f:
+        rows = list(csv.DictReader(f))
+    window = min(max(1, round(window_episodes / config.envs)), max(len(rows), 1))
+    summary = {"status": status, "episodes": int(rows[-1]["episodes"]) if rows else 0, "iterations": len(rows),
+               "envs": config.envs, "window": window * config.envs, "seconds": extra["seconds"],
+               "faults": extra["faults"], "pretrain": extra.get("pretrain"), "paper": PAPER}
+    if rows:
+        mae = np.array([float(r["mae"]) for r in rows])
+        rmse = np.array([float(r["rmse"]) for r in rows])
+        summary["moving_mae"] = float(moving_average(mae, window)[-1])
+        summary["moving_rmse"] = float(np.sqrt(moving_average(rmse**2, window)[-1]))
+        steady = [float(r["seconds"]) for r in rows[1:]] or [float(rows[0]["seconds"])]
+        per_iteration = float(np.median(steady))
+        summary["episodes_per_s"] = config.envs / per_iteration
+        summary["env_steps_per_s"] = config.envs * env.episode_steps / per_iteration
+        summary["physics_steps_per_s"] = summary["env_steps_per_s"] * getattr(env, "substeps", 1)
+        total = sum(extra["seconds"].values())
+        summary["episodes_per_s_end_to_end"] = summary["episodes"] / total if total else None
+        from mjx_dlo.figures import training_curves
+
+        training_curves(rows, window, os.path.join(out, "fig3.png"), PAPER)
+    else:
+        summary["moving_mae"] = summary["moving_rmse"] = float("nan")
+    _write_json(os.path.join(out, "metrics.json"), summary)
+    return summary
+
+
+# -- evaluation ----------------------------------------------------------------------------------
+def load(run: str, impl: str = "auto", env=None, devices=None, envs: int | None = None) -> tuple[Trainer, Learner]:
+    """The run's trainer and last checkpoint; `envs` overrides the batch of rollouts (the
+    parameters' shapes do not depend on it)."""
+    run_json = os.path.join(run, "run.json")
+    if not os.path.exists(run_json):
+        raise InputError(f"{run} is not an active-perception run (no run.json)")
+    spec = _read_json(run_json)
+    if spec.get("task") != "active":
+        raise InputError(f"{run} is not an active-perception run")
+    raw = dict(spec["config"])
+    raw["reward"] = rewards.RewardConfig(**raw["reward"])
+    if envs is not None:
+        raw["envs"] = envs
+    config = ActiveConfig(episodes=1, **raw)
+    devices = list(devices if devices is not None else jax.devices())
+    if config.envs % len(devices):
+        devices = devices[:1]
+    env = env if env is not None else make_env(impl, config.envs // len(devices))
+    trainer = Trainer(env, config, devices)
+    ckpt = _Checkpoints(run)
+    if ckpt.latest() is None:
+        raise RunError(f"{run} has no checkpoint yet")
+    learner, _ = ckpt.restore(trainer.abstract())
+    return trainer, learner
+
+
+def evaluate(run: str, episodes: int = 100, seed: int = 12345, impl: str = "auto", env=None, devices=None,
+             out: str | None = None) -> dict:
+    """Fresh episodes (stiffnesses from `seed`, unseen in training) under the deterministic
+    policy (its mean action) and the sampled one; MAE and RMSE on phi -> RUN/eval.json."""
+    per_update = _read_json(os.path.join(run, "run.json"))["config"]["episodes_per_update"] if os.path.exists(
+        os.path.join(run, "run.json")) else 1
+    # The smallest batch of whole PPO groups that holds the episodes: fewer simulated spares.
+    trainer, learner = load(run, impl, env, devices, envs=per_update * math.ceil(episodes / per_update))
+    path = out or os.path.join(run, "eval.json")
+    out = {"episodes": episodes, "seed": seed, "checkpoint_iteration": int(learner.iteration),
+           "phase3_episodes": int(learner.episodes), "paper": PAPER}
+    per_episode = {}
+    for name, noise, k in (("deterministic", 0.0, 0), ("sampled", 1.0, 1)):
+        ep = trainer.episodes(learner, jax.random.fold_in(jax.random.key(seed), k), episodes, noise)
+        pred = trainer.predict(learner, ep)
+        ok = ep["valid"].astype(bool)
+        err = pred[ok] - ep["phi"][ok]
+        out[name] = {"eval_mae": float(np.mean(np.abs(err))), "eval_rmse": float(np.sqrt(np.mean(err**2))),
+                     "n": int(ok.sum()), "faults": int((~ok).sum()),
+                     "gate_mean": float(np.mean(_gates(ep, trainer.config)[ok]))}
+        per_episode[name] = {"phi": ep["phi"], "phi_pred": pred, "valid": ok}
+    _write_json(path, out)
+    np.savez(os.path.splitext(path)[0] + "_episodes.npz",
+             **{f"{n}_{k}": v for n, d in per_episode.items() for k, v in d.items()})
+    return out
+
+
+def _gates(ep: dict, config: ActiveConfig) -> np.ndarray:
+    mid = ep["nodes"][:, :, ep["nodes"].shape[2] // 2]
+    disp = np.max(np.linalg.norm(mid - mid[:, :1], axis=-1), axis=1)
+    return np.asarray(rewards.gate(jnp.asarray(disp), config.reward.gate_low, config.reward.gate_high))
