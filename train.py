@@ -61,6 +61,13 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _supervised_config(args):
+    from mjx_dlo.supervised import TrainConfig
+
+    return TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
+                       seed=args.seed)
+
+
 def _active(args) -> dict:
     if args.impl == "native":
         raise UsageError("--impl native (MuJoCo's C engine) cannot run inside the compiled training step; "
@@ -80,22 +87,18 @@ def main(argv: list[str] | None = None) -> int:
             result = _active(args)
         elif not args.out:
             raise UsageError("--out RUN is required")
-        from mjx_dlo.supervised import TrainConfig
-
-        config = TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                             seed=args.seed)
         elif args.task == "modes":
             if not args.data:
                 raise UsageError("--task modes needs --data DIR (a dataset of `python -m mjx_dlo generate`)")
             from mjx_dlo.supervised import train_run
 
-            result = train_run(args.data, args.out, config, overwrite=args.overwrite, quiet=args.quiet)
+            result = train_run(args.data, args.out, _supervised_config(args), overwrite=args.overwrite, quiet=args.quiet)
         else:
             if not args.episodes:
                 raise UsageError("--task compare-modes needs --episodes N")
             from mjx_dlo.compare import compare_modes
 
-            result = compare_modes(args.out, args.episodes, config, impl=args.impl, envs=args.envs,
+            result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
                                    quiet=args.quiet, overwrite=args.overwrite)
     except (UsageError, InputError, RunError) as e:

@@ -46,7 +46,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from models.policy import make_ppo_networks
 from models.trajectory import TrajectoryEstimator
+from mjx_dlo import data as datasets
 from mjx_dlo import ppo, replay, rewards
+from mjx_dlo.supervised import _read_json, _write_json
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.progress import Progress
 
@@ -71,9 +73,13 @@ class ActiveConfig:
     """Full-batch Adam steps of behaviour cloning."""
     bc_lr: float = 1e-3
     """Adam step size of behaviour cloning."""
-    bc_std: float = 0.1
+    bc_std: float = 0.2
     """Action noise (std of the pre-tanh Gaussian) that behaviour cloning leaves the policy
     with: the script is deterministic, so cloning fits the mean and sets the exploration."""
+    bc_clip: float = 0.95
+    """The script's actions are cloned clipped to +-bc_clip: the gripper's +-1 would drive the
+    pre-tanh mean out onto tanh's flat tail, where it drifts without changing the action but
+    changes PPO's probability ratios (0.95 still closes the fingers fully on the cable)."""
     pretrain_episodes: int = 200
     """Phase 2: episodes of the cloned policy on which the estimator is pretrained (paper: 200)."""
     pretrain_steps: int = 2000
@@ -107,6 +113,14 @@ class ActiveConfig:
     """Weight of the entropy bonus."""
     value_cost: float = 0.5
     """Weight of the value loss in the summed loss (separate step sizes apply per network)."""
+    obs_std_floor: float = 1e-2
+    """Smallest std of the policy's observation statistics [the observation's units: m, rad,
+    rad/s]. Behaviour cloning fits the statistics on the deterministic script, where the TCP's
+    y never moves (std ~1e-5 m); under exploration noise such an input would be blown up by
+    1e4 and saturate every action. 1 cm (or 0.01 rad) keeps a normalised input of order one."""
+    obs_clip: float = 10.0
+    """Normalised observations are clipped to +-obs_clip (a guard against inputs far outside
+    the statistics seen so far)."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip of the PPO and estimator updates."""
     checkpoint_every: int = 2048
@@ -186,7 +200,8 @@ class Trainer:
         self.local_envs = config.envs // n
         self.steps = env.episode_steps
         self.network = make_ppo_networks(env.observation_size, env.action_size,
-                                         preprocess_observations_fn=running_statistics.normalize)
+                                         preprocess_observations_fn=functools.partial(
+                                             running_statistics.normalize, max_abs_value=config.obs_clip))
         self.estimator_model = TrajectoryEstimator(max_steps=max(81, self.steps + 1))
         self.agent_optimizer = optax.multi_transform(
             {"policy": optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.policy_lr)),
@@ -315,10 +330,10 @@ class Trainer:
         learner = learner.replace(buffer=replay.add(learner.buffer, traj, ep["phi"], ep["valid"]))
         learner, metrics["estimator_loss"] = self._estimator_steps(learner, k_est, cfg.estimator_steps)
 
-        # PPO: the observation statistics first (as Brax does), then one update per group.
-        steps_valid = jnp.repeat(valid, self.steps + 1).reshape(valid.shape[0], self.steps + 1)
-        normaliser = running_statistics.update(learner.normaliser, ep["obs"], weights=steps_valid,
-                                               pmap_axis_name=AXIS)
+        # PPO: one update per group, under the observation statistics the episodes were
+        # collected with (so that an update starts at ratio 1); the statistics take in the
+        # new episodes afterwards.
+        normaliser = learner.normaliser
         groups = cfg.updates_per_iteration
         group = lambda x: x.reshape(groups, x.shape[0] // groups, *x.shape[1:])  # noqa: E731
         batch = ppo.Batch(obs=group(ep["obs"]), raw_action=group(ep["raw_action"]), log_prob=group(ep["log_prob"]),
@@ -338,6 +353,9 @@ class Trainer:
         (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
                                                           fields)
         metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
+        steps_valid = jnp.repeat(valid, self.steps + 1).reshape(valid.shape[0], self.steps + 1)
+        normaliser = running_statistics.update(normaliser, ep["obs"], weights=steps_valid, pmap_axis_name=AXIS,
+                                               std_min_value=cfg.obs_std_floor)
         learner = learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser,
                                   key=jax.random.key_data(next_key), iteration=learner.iteration + 1,
                                   episodes=learner.episodes + cfg.envs)
@@ -371,18 +389,21 @@ class Trainer:
     # -- phases 1 and 2 ------------------------------------------------------------------------
     def clone(self, learner: Learner, obs: np.ndarray) -> tuple[Learner, float]:
         """Phase 1: behaviour cloning of the Mode-2 script from its episodes' observations
-        (E, T + 1, 97): the policy's mean is fitted to the script (MSE after tanh) and its
-        std pulled to `bc_std`; the observation statistics start from these episodes."""
+        (E, T + 1, 97): the policy's pre-tanh mean is fitted to atanh of the script's actions
+        (clipped to +-bc_clip) and its std pulled to `bc_std`; the observation statistics start from these episodes."""
         cfg = self.config
-        normaliser = running_statistics.update(learner.normaliser, jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1]))
+        normaliser = running_statistics.update(learner.normaliser, jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1]),
+                                               std_min_value=cfg.obs_std_floor)
         x = jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1])
-        target = jnp.tile(self.demo, (obs.shape[0], 1))
+        # Fitted before the tanh: in action units tanh's tails have vanishing gradients, and
+        # a mean that overshoots there stays.
+        target = jnp.arctanh(jnp.clip(jnp.tile(self.demo, (obs.shape[0], 1)), -cfg.bc_clip, cfg.bc_clip))
         dist = self.network.parametric_action_distribution
         optimizer = optax.adam(cfg.bc_lr)
 
         def loss_fn(policy):
             gaussian = dist.create_dist(self.network.policy_network.apply(normaliser, policy, x))
-            return jnp.mean((jnp.tanh(gaussian.loc) - target) ** 2) + jnp.mean((gaussian.scale - cfg.bc_std) ** 2)
+            return jnp.mean((gaussian.loc - target) ** 2) + jnp.mean((gaussian.scale - cfg.bc_std) ** 2)
 
         @jax.jit
         def fit(policy):
@@ -449,28 +470,6 @@ def _spec_of(config: ActiveConfig, env, devices: int) -> dict:
             "devices": devices}
 
 
-def _read_json(path):
-    with open(path) as f:
-        return json.load(f)
-
-
-def _write_json(path, obj):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)
-
-
-def _first_difference(a, b, prefix=""):
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            d = _first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
-            if d:
-                return d
-        return None
-    return None if a == b else f"{prefix[:-1]} ({a!r} in the run, {b!r} now)"
-
-
 class _Checkpoints:
     def __init__(self, run: str):
         import orbax.checkpoint as ocp
@@ -518,17 +517,32 @@ def make_env(impl: str, envs_per_device: int):
     return ActiveProbe(impl=impl, nworld=envs_per_device)
 
 
+def side_batch(config: ActiveConfig, episodes: int) -> int:
+    """The smallest batch of whole PPO groups that holds `episodes`: phases 1-2 and the
+    evaluation roll out their few hundred episodes in it, not in a batch of thousands."""
+    return min(config.envs, config.episodes_per_update * math.ceil(episodes / config.episodes_per_update))
+
+
 def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
-          quiet: bool = False, time_limit: float | None = None, devices=None) -> dict:
-    """Phases 1-3 into the run directory `out`; returns the summary (also metrics.json).
+          quiet: bool = False, time_limit: float | None = None, devices=None, eval_episodes: int = 100,
+          eval_seed: int = 12345) -> dict:
+    """Phases 1-3 into the run directory `out`, then (once finished) `evaluate` on
+    `eval_episodes` fresh episodes; returns the summary (also metrics.json).
 
     A run directory that exists needs `resume` (continue from its last checkpoint: the same
     numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
     checkpoint, before an iteration that would not finish in time (status 'paused')."""
     started = time.time()
     devices = list(devices if devices is not None else jax.devices())
-    env = env if env is not None else make_env(impl, config.envs // len(devices))
+    env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices)))  # noqa: E731
+    env = env_for(config.envs)
     trainer = Trainer(env, config, devices)
+    side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes, eval_episodes))
+
+    @functools.cache
+    def side() -> Trainer:
+        return Trainer(env_for(side_envs), dataclasses.replace(config, envs=side_envs), devices)
+
     spec = _spec_of(config, env, len(devices))
     run_json = os.path.join(out, "run.json")
     if os.path.exists(out) and os.listdir(out):
@@ -539,9 +553,10 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         elif not resume:
             raise InputError(f"{out} holds a run already: pass --resume to continue it or --overwrite to start over")
         else:
-            diff = _first_difference(_read_json(run_json), spec)
-            if diff:
-                raise InputError(f"{out} was trained with another setting: {diff}; use another --out or --overwrite")
+            before = _read_json(run_json)
+            if before != json.loads(json.dumps(spec)):
+                raise InputError(f"{out} was trained with another setting ({datasets._difference(before, spec)}); "
+                                 "use another --out or --overwrite")
     os.makedirs(out, exist_ok=True)
     _write_json(run_json, spec)
     ckpt = _Checkpoints(out)
@@ -556,13 +571,13 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         extra = {"seconds": {}, "faults": 0}
         t0 = time.time()
         k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
-        demo = trainer.episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
+        demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
         learner, bc_loss = trainer.clone(learner, demo["obs"][demo["valid"].astype(bool)])
         learner = trainer.place(learner)
         extra["seconds"]["behaviour_cloning"] = time.time() - t0
         log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} scripted episodes, loss {bc_loss:.5f}")
         t0 = time.time()
-        pre = trainer.episodes(learner, k_pre, config.pretrain_episodes, 1.0)
+        pre = side().episodes(learner, k_pre, config.pretrain_episodes, 1.0)
         learner, est_loss = trainer.pretrain(learner, pre)
         pred = trainer.predict(learner, pre)
         extra["seconds"]["estimator_pretraining"] = time.time() - t0
@@ -616,6 +631,14 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         ckpt.save(int(learner.iteration), learner, extra)
     _write_history(history_path, rows)
     summary = summarise(out, config, env, extra, status)
+    if status == "finished" and eval_episodes:
+        t0 = time.time()
+        summary["eval"] = _evaluate(side(), learner, eval_episodes, eval_seed, os.path.join(out, "eval.json"))
+        summary["eval"]["seconds"] = time.time() - t0
+        _write_json(os.path.join(out, "metrics.json"), summary)
+        for name in ("deterministic", "sampled"):
+            log(f"eval, {name} policy: MAE {summary['eval'][name]['eval_mae']:.4f}, "
+                f"RMSE {summary['eval'][name]['eval_rmse']:.4f} on {summary['eval'][name]['n']} episodes")
     log(f"{status}: {summary['episodes']} phase-3 episodes; MAE {summary['moving_mae']:.4f}, "
         f"RMSE {summary['moving_rmse']:.4f} (moving averages over the last {summary['window']} episodes)")
     return summary
@@ -673,8 +696,11 @@ def load(run: str, impl: str = "auto", env=None, devices=None, envs: int | None 
         raw["envs"] = envs
     config = ActiveConfig(episodes=1, **raw)
     devices = list(devices if devices is not None else jax.devices())
-    if config.envs % len(devices):
-        devices = devices[:1]
+    trained_on = int(spec.get("devices", 1))
+    if len(devices) < trained_on:
+        raise InputError(f"{run} was trained on {trained_on} devices and its checkpoint (the replay buffer's "
+                         f"shards) needs as many; this process has {len(devices)}")
+    devices = devices[:trained_on]
     env = env if env is not None else make_env(impl, config.envs // len(devices))
     trainer = Trainer(env, config, devices)
     ckpt = _Checkpoints(run)
@@ -688,11 +714,16 @@ def evaluate(run: str, episodes: int = 100, seed: int = 12345, impl: str = "auto
              out: str | None = None) -> dict:
     """Fresh episodes (stiffnesses from `seed`, unseen in training) under the deterministic
     policy (its mean action) and the sampled one; MAE and RMSE on phi -> RUN/eval.json."""
-    per_update = _read_json(os.path.join(run, "run.json"))["config"]["episodes_per_update"] if os.path.exists(
-        os.path.join(run, "run.json")) else 1
-    # The smallest batch of whole PPO groups that holds the episodes: fewer simulated spares.
-    trainer, learner = load(run, impl, env, devices, envs=per_update * math.ceil(episodes / per_update))
-    path = out or os.path.join(run, "eval.json")
+    spec = _read_json(os.path.join(run, "run.json")) if os.path.exists(os.path.join(run, "run.json")) else None
+    envs = None
+    if spec and spec.get("task") == "active":
+        per_update, buffer = spec["config"]["episodes_per_update"], spec["config"]["buffer"]
+        envs = min(per_update * math.ceil(episodes / per_update), buffer // per_update * per_update)
+    trainer, learner = load(run, impl, env, devices, envs=envs)
+    return _evaluate(trainer, learner, episodes, seed, out or os.path.join(run, "eval.json"))
+
+
+def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path: str) -> dict:
     out = {"episodes": episodes, "seed": seed, "checkpoint_iteration": int(learner.iteration),
            "phase3_episodes": int(learner.episodes), "paper": PAPER}
     per_episode = {}

@@ -31,16 +31,18 @@ class Batch:
 
 
 def advantages(network: ppo_networks.PPONetworks, params, normaliser, batch: Batch, gamma: float, lam: float):
-    """GAE advantages and value targets (E, T) under the current value function; the episode
+    """GAE(lambda) advantages and value targets (E, T) under the current value function; the episode
     ends (terminates) at its last step, which the progress input makes Markov."""
     values = network.value_network.apply(normaliser, params.value, batch.obs)  # (E, T + 1)
     steps = batch.reward.shape[1]
     termination = jnp.zeros_like(batch.reward).at[:, -1].set(1.0)
     tm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  brax works time-major
-    vs, adv = brax_losses.compute_gae(truncation=jnp.zeros((steps, batch.reward.shape[0])), termination=tm(termination),
-                                      rewards=tm(batch.reward), values=tm(values[:, :-1]),
-                                      bootstrap_value=values[:, -1], lambda_=lam, discount=gamma)
-    return tm(adv), tm(vs)
+    vs, _ = brax_losses.compute_gae(truncation=jnp.zeros((steps, batch.reward.shape[0])), termination=tm(termination),
+                                    rewards=tm(batch.reward), values=tm(values[:, :-1]),
+                                    bootstrap_value=values[:, -1], lambda_=lam, discount=gamma)
+    # Brax returns the lambda-returns vs and, as its advantage, r + gamma vs' - V; GAE's
+    # advantage (Schulman et al. 2016, and the PPO paper's) is vs - V.
+    return tm(vs) - values[:, :-1], tm(vs)
 
 
 def loss(params, network: ppo_networks.PPONetworks, normaliser, obs, raw_action, log_prob, advantage, target, weight,
