@@ -33,6 +33,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive(int), default=100, help="active runs: fresh episodes per policy")
     p.add_argument("--seed", type=int, default=12345, help="active runs: seed of the evaluation episodes")
     p.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto", help="active runs: physics")
+    p.add_argument("--video", type=_positive(int), metavar="K",
+                   help="active runs: render the first K deterministic episodes (replayed in MuJoCo's C engine) "
+                        "to RUN/videos/*.mp4; needs OpenGL (MUJOCO_GL=egl) and imageio[ffmpeg]")
     return p
 
 
@@ -76,6 +79,13 @@ def _evaluate_active(args) -> int:
     out = args.out or os.path.join(args.run, "eval.json")
     if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
         raise UsageError(f"output directory of {out} does not exist")
+    if args.video:
+        if args.video > args.episodes:
+            raise UsageError(f"--video {args.video} asks for more episodes than --episodes {args.episodes}")
+        try:
+            import imageio.v2  # noqa: F401
+        except ImportError:
+            raise UsageError("--video needs imageio with ffmpeg: pip install 'imageio[ffmpeg]'") from None
     from mjx_dlo import active
 
     result = active.evaluate(args.run, episodes=args.episodes, seed=args.seed, impl=args.impl, out=out)
@@ -83,6 +93,10 @@ def _evaluate_active(args) -> int:
         r = result[name]
         print(f"{name} policy, {r['n']} episodes ({r['faults']} failed): MAE {r['eval_mae']:.5f}  "
               f"RMSE {r['eval_rmse']:.5f}  (paper: MAE {active.PAPER['mae']}, RMSE {active.PAPER['rmse']})")
+    if args.video:
+        episodes = os.path.splitext(out)[0] + "_episodes.npz"
+        for path in active.render_videos(episodes, args.video, os.path.join(args.run, "videos")):
+            print(path)
     return 0
 
 

@@ -735,7 +735,7 @@ def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path
         out[name] = {"eval_mae": float(np.mean(np.abs(err))), "eval_rmse": float(np.sqrt(np.mean(err**2))),
                      "n": int(ok.sum()), "faults": int((~ok).sum()),
                      "gate_mean": float(np.mean(_gates(ep, trainer.config)[ok]))}
-        per_episode[name] = {"phi": ep["phi"], "phi_pred": pred, "valid": ok}
+        per_episode[name] = {"phi": ep["phi"], "phi_pred": pred, "valid": ok, "action": ep["action"]}
     _write_json(path, out)
     np.savez(os.path.splitext(path)[0] + "_episodes.npz",
              **{f"{n}_{k}": v for n, d in per_episode.items() for k, v in d.items()})
@@ -746,3 +746,28 @@ def _gates(ep: dict, config: ActiveConfig) -> np.ndarray:
     mid = ep["nodes"][:, :, ep["nodes"].shape[2] // 2]
     disp = np.max(np.linalg.norm(mid - mid[:, :1], axis=-1), axis=1)
     return np.asarray(rewards.gate(jnp.asarray(disp), config.reward.gate_low, config.reward.gate_high))
+
+
+def render_videos(episodes_path: str, count: int, out_dir: str, fps: int = 10) -> list[str]:
+    """The first `count` deterministic evaluation episodes that `evaluate` saved (its
+    *_episodes.npz), replayed from their actions in MuJoCo's C engine, as mp4 files."""
+    from mjx_dlo import probes
+    from mjx_dlo.config import stiffness_from_phi
+    from mjx_dlo.env import physical_action
+    from mjx_dlo.render import replay_frames, write_video
+
+    episodes = np.load(episodes_path)
+    start = probes.plan(2)  # the environment starts where Mode 2 does
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for k in range(min(count, len(episodes["deterministic_phi"]))):
+        phi = float(episodes["deterministic_phi"][k])
+        act = np.asarray(jax.vmap(physical_action)(jnp.asarray(episodes["deterministic_action"][k])))
+        act = np.concatenate([act, np.concatenate([act[-1:, :1], np.zeros((1, 3))], axis=1)])  # the 81st record
+        frames = replay_frames(float(stiffness_from_phi(phi)), act, start["q0"], start["tcp0"], False)
+        path = os.path.join(out_dir, f"episode-{k:03d}-phi{phi:.3f}.mp4")
+        tmp = path + ".tmp.mp4"
+        write_video(frames, tmp, fps)
+        os.replace(tmp, path)
+        paths.append(path)
+    return paths

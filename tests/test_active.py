@@ -457,6 +457,22 @@ def test_eval_cli_refuses_bad_input(trained, tmp_path, capsys):
     assert eval_cli.main([str(tmp_path / "nothing")]) == 2
     lines = _stderr_lines(capsys.readouterr().err)
     assert len(lines) == 1 and lines[0].startswith("error:")
+    assert eval_cli.main([trained.run, "--episodes", "4", "--video", "5"]) == 2  # more videos than episodes
+    lines = _stderr_lines(capsys.readouterr().err)
+    assert len(lines) == 1 and "--video 5" in lines[0]
+
+
+def test_eval_video_without_imageio_stops_before_simulating(trained, capsys):
+    try:
+        import imageio  # noqa: F401
+        pytest.skip("imageio is installed here")
+    except ImportError:
+        pass
+    before = os.path.getmtime(os.path.join(trained.run, "eval.json"))
+    assert _cli("eval").main([trained.run, "--video", "2"]) == 2
+    lines = _stderr_lines(capsys.readouterr().err)
+    assert len(lines) == 1 and "imageio" in lines[0]
+    assert os.path.getmtime(os.path.join(trained.run, "eval.json")) == before  # nothing was evaluated
 
 
 # -- the real environment ------------------------------------------------------------------------
