@@ -76,6 +76,12 @@ class ActiveConfig:
     bc_std: float = 0.2
     """Action noise (std of the pre-tanh Gaussian) that behaviour cloning leaves the policy
     with: the script is deterministic, so cloning fits the mean and sets the exploration."""
+    bc_noise: float = 0.3
+    """Std of the Gaussian noise added to the expert's actions (action units) while the
+    phase-1 demonstrations are recorded; every step is labelled with the expert's noise-free
+    action (DART, Laskey et al. 2017). Without it all 50 demonstrations put the arm on one
+    path, and the clone, run closed loop, drifts off it for good (measured in the C engine:
+    0.39 m off the path by the end)."""
     bc_clip: float = 0.95
     """The script's actions are cloned clipped to +-bc_clip: the gripper's +-1 would drive the
     pre-tanh mean out onto tanh's flat tail, where it drifts without changing the action but
@@ -209,7 +215,6 @@ class Trainer:
             lambda p: ppo_losses.PPONetworkParams(policy=jax.tree.map(lambda _: "policy", p.policy),
                                                     value=jax.tree.map(lambda _: "value", p.value)))
         self.estimator_optimizer = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.estimator_lr))
-        self.demo = jnp.asarray(env.demonstration(), jnp.float32)  # (T, 4) scripted Mode 2, policy units
 
     # -- sharding ----------------------------------------------------------------------------
     def _spec(self, learner: Learner):
@@ -248,23 +253,24 @@ class Trainer:
     # -- rollouts (per device) ---------------------------------------------------------------
     def _rollout(self, agent, normaliser, key, noise, scripted):
         """One episode in each of this device's envs. noise scales the policy's Gaussian (0 =
-        its mean, the deterministic policy); scripted (a 0/1 flag) replays the Mode-2 script
-        instead. Returns per-episode arrays, batch first, with a validity flag."""
+        its mean, the deterministic policy); scripted (a 0/1 flag) acts as the demonstrator
+        (the Mode-2 expert with `bc_noise`) instead. Every step also records the expert's
+        action ('label'). Returns per-episode arrays, batch first, with a validity flag."""
         env, dist = self.env, self.network.parametric_action_distribution
         k_reset, key = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(k_reset, self.local_envs))
-        script_raw = jnp.arctanh(jnp.clip(self.demo, -0.999, 0.999))
-
         def control_step(carry, t):
             state, key = carry
-            key, k = jax.random.split(key)
+            key, k, k_expert = jax.random.split(key, 3)
             logits = self.network.policy_network.apply(normaliser, agent.policy, state.obs)
             gaussian = dist.create_dist(logits)
             raw = gaussian.loc + noise * gaussian.scale * jax.random.normal(k, gaussian.loc.shape)
-            raw = jnp.where(scripted, jnp.broadcast_to(script_raw[t], raw.shape), raw)
+            label = jax.vmap(env.expert)(state.obs)
+            noisy = label + self.config.bc_noise * jax.random.normal(k_expert, label.shape)
+            raw = jnp.where(scripted, jnp.arctanh(jnp.clip(noisy, -0.999, 0.999)), raw)
             action = dist.postprocess(raw)
             record = {"obs": state.obs, "raw_action": raw, "log_prob": dist.log_prob(logits, raw), "action": action,
-                      "std": gaussian.scale, **_physics(state)}
+                      "label": label, "std": gaussian.scale, **_physics(state)}
             return (jax.vmap(env.step)(state, action), key), record
 
         (final, _), rec = jax.lax.scan(control_step, (state, key), jnp.arange(self.steps))
@@ -387,17 +393,18 @@ class Trainer:
         return {name: np.concatenate([o[name] for o in out])[:n] for name in out[0]}
 
     # -- phases 1 and 2 ------------------------------------------------------------------------
-    def clone(self, learner: Learner, obs: np.ndarray) -> tuple[Learner, float]:
-        """Phase 1: behaviour cloning of the Mode-2 script from its episodes' observations
-        (E, T + 1, 97): the policy's pre-tanh mean is fitted to atanh of the script's actions
-        (clipped to +-bc_clip) and its std pulled to `bc_std`; the observation statistics start from these episodes."""
+    def clone(self, learner: Learner, obs: np.ndarray, labels: np.ndarray) -> tuple[Learner, float]:
+        """Phase 1: behaviour cloning from demonstrations: observations (E, T + 1, 97) and the
+        expert's actions (E, T, 4). The policy's pre-tanh mean is fitted to atanh of the
+        actions (clipped to +-bc_clip), its std pulled to `bc_std`; the observation statistics
+        start from these episodes."""
         cfg = self.config
         normaliser = running_statistics.update(learner.normaliser, jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1]),
                                                std_min_value=cfg.obs_std_floor)
         x = jnp.asarray(obs[:, :-1]).reshape(-1, obs.shape[-1])
         # Fitted before the tanh: in action units tanh's tails have vanishing gradients, and
         # a mean that overshoots there stays.
-        target = jnp.arctanh(jnp.clip(jnp.tile(self.demo, (obs.shape[0], 1)), -cfg.bc_clip, cfg.bc_clip))
+        target = jnp.arctanh(jnp.clip(jnp.asarray(labels).reshape(-1, labels.shape[-1]), -cfg.bc_clip, cfg.bc_clip))
         dist = self.network.parametric_action_distribution
         optimizer = optax.adam(cfg.bc_lr)
 
@@ -572,10 +579,11 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         t0 = time.time()
         k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
         demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
-        learner, bc_loss = trainer.clone(learner, demo["obs"][demo["valid"].astype(bool)])
+        ok = demo["valid"].astype(bool)
+        learner, bc_loss = trainer.clone(learner, demo["obs"][ok], demo["label"][ok])
         learner = trainer.place(learner)
         extra["seconds"]["behaviour_cloning"] = time.time() - t0
-        log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} scripted episodes, loss {bc_loss:.5f}")
+        log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} demonstrations, loss {bc_loss:.5f}")
         t0 = time.time()
         pre = side().episodes(learner, k_pre, config.pretrain_episodes, 1.0)
         learner, est_loss = trainer.pretrain(learner, pre)
@@ -746,6 +754,49 @@ def _gates(ep: dict, config: ActiveConfig) -> np.ndarray:
     mid = ep["nodes"][:, :, ep["nodes"].shape[2] // 2]
     disp = np.max(np.linalg.norm(mid - mid[:, :1], axis=-1), axis=1)
     return np.asarray(rewards.gate(jnp.asarray(disp), config.reward.gate_low, config.reward.gate_high))
+
+
+def native_rollout(trainer: Trainer, learner: Learner | None, stiffness: float, sim=None, noise: float = 0.0,
+                   key: jax.Array | None = None, expert_noise: float | None = None) -> dict[str, np.ndarray]:
+    """One episode of the learned policy in MuJoCo's C engine (`mjx_dlo.native`), closed loop:
+    each 97-D observation is read from the C simulation, the policy (its mean, plus `noise`
+    times its std) acts on it. A check of a policy outside the engine it was trained in, and a
+    way to run it without MJX. With `expert_noise` the environment's expert acts instead, with
+    that noise (phase 1's demonstrations). Returns obs (T + 1, 97), action and label (the
+    expert's action) (T, 4) in [-1, 1], tcp (T + 1, 3), nodes (T + 1, 25, 3), opening (T + 1,)."""
+    from mjx_dlo import probes
+    from mjx_dlo.env import physical_action
+    from mjx_dlo.native import NativeSimulator
+    from mjx_dlo.sim import STATE_LAYOUT
+
+    sim = sim if sim is not None else NativeSimulator()
+    network, env = trainer.network, trainer.env
+    start = probes.plan(2, sim.cable, sim.scene, sim.probe)
+
+    @jax.jit
+    def act(obs, k):
+        label = env.expert(obs)
+        if expert_noise is not None:
+            return jnp.clip(label + expert_noise * jax.random.normal(k, label.shape), -0.999, 0.999), label
+        gaussian = network.parametric_action_distribution.create_dist(
+            network.policy_network.apply(learner.normaliser, learner.agent.policy, obs))
+        return jnp.tanh(gaussian.loc + noise * gaussian.scale * jax.random.normal(k, gaussian.loc.shape)), label
+
+    key = key if key is not None else jax.random.key(0)
+    data, ctl = sim.reset(stiffness, start["q0"], start["tcp0"], False)
+    rec = {"obs": [], "action": [], "label": [], "tcp": [], "nodes": [], "opening": []}
+    for k in range(trainer.steps + 1):
+        features, state = sim.record(data, ctl, k)
+        rec["obs"].append(np.concatenate([state, features]).astype(np.float32))
+        rec["tcp"].append(data.site_xpos[sim.index.tcp_site].copy())
+        rec["nodes"].append(sim.vertices(data)[sim.cable.tracked_vertices].copy())
+        rec["opening"].append(float(state[STATE_LAYOUT["opening"]]))
+        if k < trainer.steps:
+            action, label = act(jnp.asarray(rec["obs"][-1]), jax.random.fold_in(key, k))
+            rec["action"].append(np.asarray(action))
+            rec["label"].append(np.asarray(label))
+            sim.control_step(data, ctl, stiffness, np.asarray(physical_action(action)))
+    return {name: np.stack(v) for name, v in rec.items()}
 
 
 def render_videos(episodes_path: str, count: int, out_dir: str, fps: int = 10) -> list[str]:

@@ -31,7 +31,7 @@ from mjx_dlo import probes
 from mjx_dlo.config import ACTION_DIM, CABLE, FEATURES_DIM, PANDA, PROBE, SCENE, STATE_DIM, Cable, Panda, Probe, \
     Scene, stiffness_from_phi
 from mjx_dlo.controller import MAX_STEP
-from mjx_dlo.sim import Simulator
+from mjx_dlo.sim import STATE_LAYOUT, Simulator
 
 NAME = "mjx_dlo_active_probe"
 VERSION = 0
@@ -58,6 +58,10 @@ class ActiveProbe(Env):
         start = probes.plan(2, cable, scene, probe)  # Mode 2's start: above the midpoint, free ends
         self._q0, self._tcp0 = jnp.asarray(start["q0"]), jnp.asarray(start["tcp0"])
         self._script = start["actions"][:-1]  # the last row starts no interval
+        # Mode 2's TCP path at the recorded times: the expert tracks it from wherever the TCP is.
+        grasp = probes.rest_vertex(probes.mode(2, cable).grasp_vertex, cable, scene)
+        self._path = jnp.asarray(np.stack([np.asarray(probes.tcp_path(t, grasp, probe))
+                                           for t in probes.times(probe, scene)]), jnp.float32)
         self.episode_steps = probe.steps - 1
         self.substeps = scene.substeps
 
@@ -71,6 +75,18 @@ class ActiveProbe(Env):
         """Mode 2's scripted probe in this environment's action units (T, 4): the episodes of
         behaviour cloning (it starts where Mode 2 starts, so replaying it is Mode 2)."""
         return policy_action(self._script)
+
+    def expert(self, obs: jax.Array) -> jax.Array:
+        """Mode 2's script as a feedback controller, in action units, from one observation:
+        the gripper as scripted at this step, and the TCP displacement that reaches the
+        scripted path's next point from where the TCP is. Replayed open loop the script has no
+        answer to a deviation; this expert has, so behaviour cloning can learn one (DART:
+        demonstrations with noise injected, labelled by the expert)."""
+        k = jnp.clip(jnp.round(obs[STATE_LAYOUT["progress"]] * self.episode_steps).astype(jnp.int32), 0,
+                     self.episode_steps - 1)
+        step = (self._path[k + 1] - obs[STATE_LAYOUT["tcp"]]) / MAX_STEP
+        grip = jnp.asarray(policy_action(self._script))[k, 0]
+        return jnp.concatenate([grip[None], jnp.clip(step, -1.0, 1.0)])
 
     @property
     def observation_size(self) -> int:

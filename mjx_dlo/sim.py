@@ -220,6 +220,11 @@ def deformation(nodes, rest):
     return (nodes - rest).reshape(-1)
 
 
+STATE_LAYOUT = {"q": slice(0, 7), "qd": slice(7, 14), "tcp": slice(14, 17), "midpoint": slice(17, 20),
+                "opening": 20, "progress": 21}
+"""Where each quantity sits in the 22-D state (`proprioception`), for readers of observations."""
+
+
 def proprioception(q, qd, tcp, midpoint, opening, progress):
     """22-D state: 7 joint positions, 7 joint velocities, TCP position (3), cable midpoint
     position (3), gripper opening (1, 1 open .. 0 closed) and progress t / T (1)."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true --xla_force_host_platform_device_count=2")
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 
 import numpy as np
 import pytest

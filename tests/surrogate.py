@@ -7,7 +7,8 @@ It is not physics and says nothing about cables: the TCP integrates the action; 
 gripper within 3 cm of the midpoint grasps it; a grasped cable's nodes then follow the TCP
 with a displacement decaying along the cable over a length that grows with phi, so that the
 estimator has something to learn and the gate something to measure. `nan_above` poisons the
-observations of episodes with phi above it (fault injection).
+observations of episodes with phi above it (fault injection). `expert` is the demonstration as
+a feedback controller, as the real environment's is.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class SurrogateProbe(Env):
         self.nan_above = nan_above
         self.rest = jnp.stack([jnp.full(NODES, 0.5), jnp.linspace(-0.48, 0.48, NODES), jnp.full(NODES, 0.0075)], 1)
         self.spec = {"name": "surrogate", "steps": steps, "nan_above": nan_above}
+        self.tcp0 = jnp.array([0.5, 0.0, 0.0475])
 
     @property
     def observation_size(self):
@@ -50,6 +52,13 @@ class SurrogateProbe(Env):
         a[3:, 1] = 0.5
         return a
 
+    def expert(self, obs):
+        """The demonstration as feedback: scripted gripper, TCP step towards the scripted path."""
+        demo = jnp.asarray(self.demonstration())
+        path = jnp.concatenate([self.tcp0[None], self.tcp0 + jnp.cumsum(demo[:, 1:] * MAX_STEP, axis=0)])
+        k = jnp.clip(jnp.round(obs[21] * self.episode_steps).astype(jnp.int32), 0, self.episode_steps - 1)
+        return jnp.concatenate([demo[k, :1], jnp.clip((path[k + 1] - obs[14:17]) / MAX_STEP, -1.0, 1.0)])
+
     def _obs(self, s, phi):
         mid = s["nodes"][NODES // 2]
         proprio = jnp.concatenate([jnp.zeros(14), s["tcp"], mid, (1.0 - s["grip"])[None],
@@ -64,7 +73,7 @@ class SurrogateProbe(Env):
 
     def reset(self, rng):
         phi = jax.random.uniform(rng)
-        s = {"tcp": jnp.array([0.5, 0.0, 0.0475]), "grip": jnp.zeros(()), "held": jnp.zeros((), bool),
+        s = {"tcp": self.tcp0, "grip": jnp.zeros(()), "held": jnp.zeros((), bool),
              "anchor": jnp.zeros(3), "nodes": self.rest, "step": jnp.zeros(())}
         zero = jnp.zeros(())
         return State(pipeline_state=s, obs=self._obs(s, phi), reward=zero, done=zero, metrics={},

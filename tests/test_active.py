@@ -4,8 +4,10 @@ The PPO loop is tested on `SurrogateProbe`, a cheap test double with the real en
 contract (tests/surrogate.py): MJX's compile of the real scene takes minutes on a CPU, the
 surrogate's seconds. The real environment runs through the trainer once, in the one test
 marked slow. Compiles dominate the cost, so one session-scoped run (`trained`) serves most
-tests; the resume scenario trains a second one of the same shapes. Runs use the 2 CPU
-devices that conftest asks XLA for, so sharding and replication are exercised.
+tests; the resume scenario trains a second one of the same shapes. The in-process runs use
+one CPU device; `tests/sharded_check.py` trains on two (`XLA_FLAGS=
+--xla_force_host_platform_device_count=2`, which must be set before JAX starts, hence a
+subprocess; set for the whole session it halved XLA's CPU threads for every other test).
 """
 
 from __future__ import annotations
@@ -152,21 +154,17 @@ def test_cloning_keeps_the_means_off_the_tanh_tails():
     trainer = active.Trainer(_env(), config, jax.devices())
     learner = trainer.place(trainer.init(jax.random.key(0)))
     demo = trainer.episodes(learner, jax.random.key(1), 8, 0.0, scripted=True)
-    obs = demo["obs"][demo["valid"].astype(bool)]  # as train() does: failed episodes are not cloned
-    learner, loss = trainer.clone(learner, obs)
+    ok = demo["valid"].astype(bool)  # as train() does: failed episodes are not cloned
+    obs, labels = demo["obs"][ok], demo["label"][ok]
+    learner, loss = trainer.clone(learner, obs, labels)
     logits = trainer.network.policy_network.apply(learner.normaliser, learner.agent.policy, obs[:, :-1])
     gaussian = trainer.network.parametric_action_distribution.create_dist(logits)
     loc, scale = np.asarray(gaussian.loc), np.asarray(gaussian.scale)
     # The script's gripper commands are +-1; cloned as +-0.95 the means settle near
     # atanh(0.95) = 1.83 (unclipped, fitted after the tanh, they overshot to 6.6 and stayed).
     assert 1.5 < np.abs(loc[..., 0]).max() < 2.2
-    assert np.abs(np.tanh(loc) - np.clip(trainer.demo, -0.95, 0.95)).max() < 0.05
+    assert np.abs(np.tanh(loc) - np.clip(labels, -0.95, 0.95)).max() < 0.05
     assert np.abs(scale - config.bc_std).max() < 0.02  # the exploration noise it was told to leave
-
-
-def test_a_run_loads_only_on_as_many_devices_as_it_trained_on(trained):
-    with pytest.raises(InputError, match="2 devices"):
-        active.load(trained.run, env=_env(), devices=jax.devices()[:1])
 
 
 def test_faults_leave_parameters_and_buffer_finite(trained, loaded):
@@ -189,30 +187,27 @@ def test_buffer_marks_exactly_its_zeroed_rows_invalid(trained):
     zeroed = ~np.any(buf.trajectory != 0, axis=(1, 2))
     assert np.array_equal(buf.valid, ~zeroed)
     assert (buf.phi[~buf.valid] == 0).all()
-    # 16 pretraining + 32 phase-3 episodes, half on each device's shard of 32 slots.
-    assert buf.size.tolist() == [24, 24] and buf.next.tolist() == [24, 24]
-    filled = np.concatenate([np.arange(24), 32 + np.arange(24)])
-    failed = int((~buf.valid[filled]).sum())
+    # 16 pretraining + 32 phase-3 episodes in 64 slots (one device: one shard).
+    assert buf.size.tolist() == [48] and buf.next.tolist() == [48]
+    failed = int((~buf.valid[:48]).sum())
     phase3_faults = sum(int(float(r["faults"])) for r in _history(trained.run))
     assert phase3_faults <= failed <= trained.summary["faults"]
-    assert buf.valid[filled].sum() > 0 and not buf.valid[24:32].any() and not buf.valid[56:].any()
+    assert buf.valid[:48].sum() > 0 and not buf.valid[48:].any()
 
 
-def test_parameters_are_replicated_and_the_buffer_sharded(trained, loaded):
-    assert len(jax.devices()) == 2, "conftest should give XLA 2 host devices"
-    live = trained.live
-    leaves = jax.tree.leaves(live.agent) + jax.tree.leaves(live.estimator) + [live.normaliser.mean]
-    for x in leaves:
-        shards = [np.asarray(s.data) for s in x.addressable_shards]
-        assert len(shards) == 2 and {s.device for s in x.addressable_shards} == set(jax.devices())
-        assert np.array_equal(shards[0], shards[1])  # every device took the same steps
-    for restored in (live.buffer, loaded[1].buffer):
-        traj = restored.trajectory
-        assert traj.sharding.spec == P(active.AXIS)
-        shards = sorted(traj.addressable_shards, key=lambda s: s.device.id)
-        assert [s.data.shape for s in shards] == [(32, 9, 101)] * 2
-        assert not np.array_equal(np.asarray(shards[0].data), np.asarray(shards[1].data))
-        assert [s.data.shape for s in restored.next.addressable_shards] == [(1,), (1,)]
+def test_training_is_data_parallel_over_two_devices():
+    """tests/sharded_check.py in a process with two XLA host devices: parameters replicated
+    and equal on both, the buffer split between them, the checkpoint restored with the same
+    shardings, and a 2-device run refused on one device with one line."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    here = os.path.dirname(os.path.abspath(__file__))
+    done = subprocess.run([sys.executable, os.path.join(here, "sharded_check.py")], env=env, cwd=os.path.dirname(here),
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert done.stdout.strip().splitlines()[-1] == "sharded: ok"
 
 
 # -- resume --------------------------------------------------------------------------------------
@@ -425,8 +420,6 @@ def test_active_config_validates_and_derives():
     assert cfg.updates_per_iteration == 2
     assert cfg.estimator_steps == 2  # ceil(8 * 3 / 16)
     assert cfg.checkpoint_iterations == 3  # ceil(20 / 8)
-    with pytest.raises(InputError, match="devices"):
-        active.Trainer(_env(), active.ActiveConfig(envs=3, episodes_per_update=1, buffer=4), jax.devices()[:2])
 
 
 def test_moving_average_is_a_trailing_mean():
@@ -476,6 +469,32 @@ def test_eval_video_without_imageio_stops_before_simulating(trained, capsys):
 
 
 # -- the real environment ------------------------------------------------------------------------
+@pytest.mark.slow
+def test_the_cloned_policy_probes_like_mode_2_in_the_c_engine(native, native_episodes):
+    """Phase 1 on real physics without an MJX compile: the policy cloned from three noisy
+    demonstrations of the Mode-2 expert in the C engine (E = 1e4, 1e5, 1e6), run closed loop in
+    the C engine at an E it never saw, grasps the cable and drags it as the script does.
+    (Cloned from the open-loop script instead, the TCP ended 0.39 m off the path.) ~2.5 min."""
+    from mjx_dlo.env import ActiveProbe
+
+    config = active.ActiveConfig(envs=32, buffer=64)
+    trainer = active.Trainer(ActiveProbe(impl="jax"), config, jax.devices()[:1])
+    learner = trainer.init(jax.random.key(0))
+    demos = [active.native_rollout(trainer, None, e, sim=native, key=jax.random.key(i), expert_noise=config.bc_noise)
+             for i, e in enumerate((1e4, 1e5, 1e6))]
+    learner, loss = trainer.clone(learner, np.stack([d["obs"] for d in demos]), np.stack([d["label"] for d in demos]))
+    ep = active.native_rollout(trainer, learner, 3e5, sim=native)
+    script = native_episodes(2, 3e5)
+    tcp, tcp_script = ep["obs"][:, 14:17], script["state"][:, 14:17]
+    assert np.abs(tcp - tcp_script).max() < 0.04  # never far from the scripted path (open loop: 0.39 m)
+    assert np.abs(tcp[-1] - tcp_script[-1]).max() < 0.005  # and where the script ends
+    mid = ep["nodes"][:, 12]
+    assert np.linalg.norm(mid[-1, :2] - mid[0, :2]) > 0.12  # the midpoint was dragged ~0.15 m
+    assert ep["opening"][-1] < 0.3  # the fingers closed on the cable and held it
+    gap = np.linalg.norm((ep["obs"][:, 22:] - script["features"]).reshape(len(tcp), 25, 3), axis=-1)
+    assert gap.mean() < 0.005  # the cable deformed as under the script (mean node distance < 5 mm)
+
+
 @pytest.mark.slow
 def test_real_environment_trains_on_cpu(tmp_path):
     from conftest import SHORT_PROBE

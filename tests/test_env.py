@@ -37,6 +37,22 @@ def test_action_bounds():
     np.testing.assert_allclose(active.physical_action(jnp.array([3.0, -7.0, 0.0, 2.0])), [1.0, -0.02, 0.0, 0.02])
 
 
+def test_demonstration_is_mode_2_in_policy_units(probe_env):
+    """Behaviour cloning's targets: mapped back through the action contract they are Mode 2's
+    scripted actions, and the environment starts where Mode 2 starts."""
+    from mjx_dlo import probes
+
+    plan = probes.plan(2, probe=SHORT_PROBE)
+    demo = probe_env.demonstration()
+    assert demo.shape == (SHORT_PROBE.steps - 1, 4) and np.abs(demo).max() <= 1.0
+    back = np.asarray(jax.vmap(active.physical_action)(jnp.asarray(demo)))
+    np.testing.assert_allclose(back, plan["actions"][:-1], atol=1e-6)
+    np.testing.assert_allclose(probe_env.spec["episode_steps"], SHORT_PROBE.steps - 1)
+    np.testing.assert_allclose(np.asarray(probe_env._tcp0), plan["tcp0"])
+    with pytest.raises(ValueError, match="action bound"):
+        active.policy_action(np.array([[1.0, 0.0, 0.03, 0.0]]))
+
+
 @pytest.mark.slow
 def test_an_episode_runs_and_ends(probe_env):
     """Compiles reset and step (minutes on a CPU): the stiffness is drawn per episode, the
