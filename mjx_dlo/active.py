@@ -40,7 +40,6 @@ import optax
 from brax.training.acme import specs
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
-from brax.training.agents.ppo import networks as ppo_networks
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 

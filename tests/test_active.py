@@ -7,7 +7,7 @@ marked slow. Compiles dominate the cost, so one session-scoped run (`trained`) s
 tests; the resume scenario trains a second one of the same shapes. The in-process runs use
 one CPU device; `tests/sharded_check.py` trains on two (`XLA_FLAGS=
 --xla_force_host_platform_device_count=2`, which must be set before JAX starts, hence a
-subprocess; set for the whole session it halved XLA's CPU threads for every other test).
+subprocess: every other test keeps JAX's default single CPU device).
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ import optax
 import pytest
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import losses as ppo_losses
-from jax.sharding import PartitionSpec as P
 
 from models.policy import make_ppo_networks
 from mjx_dlo import active, ppo, replay

@@ -138,7 +138,7 @@ def test_eval_reproduces_the_test_metrics(trained, capsys, synthetic_data):
     (["--task", "compare-modes", "--out", "R"], "needs --episodes"),
     (["--task", "compare-modes", "--episodes", "100", "--sizes", "a,b", "--out", "R"], "comma-separated"),
     (["--task", "modes", "--data", "D", "--out", "R", "--lr", "-1"], "positive float"),
-    (["--envs", "256"], "not implemented yet (issue 4)"),
+    (["--envs", "100"], "not a multiple of the episodes per PPO update"),
 ])
 def test_train_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, problem):
     argv = [str(tmp_path / a) if a in ("R", "D") else a for a in argv]
