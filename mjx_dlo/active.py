@@ -358,7 +358,7 @@ class Trainer:
         (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
                                                           fields)
         metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
-        steps_valid = jnp.repeat(valid, self.steps + 1).reshape(valid.shape[0], self.steps + 1)
+        steps_valid = jnp.broadcast_to(valid[:, None], ep["obs"].shape[:2])
         normaliser = running_statistics.update(normaliser, ep["obs"], weights=steps_valid, pmap_axis_name=AXIS,
                                                std_min_value=cfg.obs_std_floor)
         learner = learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser,
@@ -453,9 +453,13 @@ class Trainer:
         learner, loss = self._sharded(fit, (spec, P()), (spec, P()))(learner, jax.random.key_data(key))
         return learner, float(loss)
 
+    @functools.cached_property
+    def _estimate_jit(self):
+        return jax.jit(self._estimate)  # one compile per trainer, not one per call
+
     def predict(self, learner: Learner, ep: dict) -> np.ndarray:
         traj = trajectory(jnp.asarray(ep["obs"]), jnp.asarray(ep["action"]))
-        return np.asarray(jax.jit(self._estimate)(learner, traj))
+        return np.asarray(self._estimate_jit(learner, traj))
 
 
 def _physics(state) -> dict:
@@ -750,9 +754,8 @@ def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path
 
 
 def _gates(ep: dict, config: ActiveConfig) -> np.ndarray:
-    mid = ep["nodes"][:, :, ep["nodes"].shape[2] // 2]
-    disp = np.max(np.linalg.norm(mid - mid[:, :1], axis=-1), axis=1)
-    return np.asarray(rewards.gate(jnp.asarray(disp), config.reward.gate_low, config.reward.gate_high))
+    disp = rewards.midpoint_displacement(jnp.asarray(ep["nodes"]))
+    return np.asarray(rewards.gate(disp, config.reward.gate_low, config.reward.gate_high))
 
 
 def native_rollout(trainer: Trainer, learner: Learner | None, stiffness: float, sim=None, noise: float = 0.0,

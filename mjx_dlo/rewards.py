@@ -101,6 +101,13 @@ def nearest_node_distance(tcp, nodes):
     return jnp.min(jnp.linalg.norm(nodes - tcp[..., None, :], axis=-1), axis=-1)
 
 
+def midpoint_displacement(nodes):
+    """Largest distance [m] the cable's midpoint node moves from where it starts; nodes
+    (..., T+1, N, 3) along the cable."""
+    midpoint = nodes[..., nodes.shape[-2] // 2, :]
+    return jnp.max(jnp.linalg.norm(midpoint - midpoint[..., :1, :], axis=-1), axis=-1)
+
+
 def episode_rewards(tcp, nodes, opening, phi_pred, phi_true, episode, cfg: RewardConfig = RewardConfig()):
     """Step rewards (T,) of one episode and its parts, for T transitions.
 
@@ -110,8 +117,7 @@ def episode_rewards(tcp, nodes, opening, phi_pred, phi_true, episode, cfg: Rewar
     """
     steps = tcp.shape[0] - 1
     distance = nearest_node_distance(tcp, nodes)
-    midpoint = nodes[:, nodes.shape[1] // 2]
-    displacement = jnp.max(jnp.linalg.norm(midpoint - midpoint[0], axis=-1))
+    displacement = midpoint_displacement(nodes)
     g = gate(displacement, cfg.gate_low, cfg.gate_high)
     r_est = estimation_reward(phi_pred, phi_true, cfg.est_sharpness)
     r_idle = idle_penalty(g, cfg.idle_threshold, cfg.idle_penalty)
