@@ -8,6 +8,10 @@
                                                            behaviour cloning, estimator
                                                            pretraining, joint training
     python train.py --envs 256 --out RUN --resume          continue RUN from its last checkpoint
+    python train.py --preset paper [--out RUN --envs 4096 --time-limit S]
+                                                           the paper's whole pipeline: three modes x
+                                                           10,000 episodes, three CNNs, 60,000 RL
+                                                           episodes; run again to continue
 
 Bad input gets one line on stderr and exit status 2.
 """
@@ -20,6 +24,7 @@ import sys
 
 from mjx_dlo.cli import UsageError, _Parser, _positive
 from mjx_dlo.errors import InputError, RunError
+from mjx_dlo.preset import PRESETS
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -35,6 +40,8 @@ def _sizes(text: str) -> tuple[int, ...]:
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=("modes", "compare-modes", "active"), default="active")
+    p.add_argument("--preset", choices=tuple(PRESETS),
+                   help="a whole pipeline (paper: Sec. III-A and III-B at the paper's scale) into --out")
     p.add_argument("--out", help="run directory to write (active: default runs/active)")
     p.add_argument("--data", help="dataset directory (--task modes)")
     p.add_argument("--episodes", type=_positive(int),
@@ -42,7 +49,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", type=_sizes, default=(), help="training-set sizes for learning curves, e.g. 250,500,1000")
     p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
-    p.add_argument("--envs", type=_positive(int), default=256, help="parallel simulated episodes")
+    p.add_argument("--envs", type=_positive(int), help="parallel simulated episodes (default 256; a preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
@@ -55,7 +62,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes-per-update", type=_positive(int), default=32,
                    help="active: episodes per PPO update (paper: 32); --envs must be a multiple")
     p.add_argument("--time-limit", type=_positive(float),
-                   help="active: stop with a checkpoint before an iteration that would end after this many seconds")
+                   help="active, preset: stop with a checkpoint before an iteration that would end after this "
+                        "many seconds")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run of another config")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -68,22 +76,45 @@ def _supervised_config(args):
                        seed=args.seed)
 
 
-def _active(args) -> dict:
+def _active_config(args, episodes: int):
     if args.impl == "native":
         raise UsageError("--impl native (MuJoCo's C engine) cannot run inside the compiled training step; "
                          "use auto, jax or warp")
-    from mjx_dlo.active import ActiveConfig, train
+    from mjx_dlo.active import ActiveConfig
 
-    config = ActiveConfig(envs=args.envs, episodes=args.episodes or 20000, seed=args.seed,
-                          checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update)
+    return ActiveConfig(envs=args.envs or 256, episodes=episodes, seed=args.seed,
+                        checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update)
+
+
+def _active(args) -> dict:
+    from mjx_dlo.active import train
+
+    config = _active_config(args, args.episodes or 20000)
     return train(args.out or "runs/active", config, impl=args.impl, resume=args.resume, overwrite=args.overwrite,
                  quiet=args.quiet, time_limit=args.time_limit)
+
+
+def _preset(args) -> dict:
+    from mjx_dlo.preset import run_paper
+
+    preset = PRESETS[args.preset]
+    if args.episodes or args.task != "active" or args.data or args.sizes:
+        raise UsageError(f"--preset {preset.name} fixes the tasks and episode counts: "
+                         "drop --task, --episodes, --data and --sizes")
+    if args.overwrite:
+        raise UsageError("--preset continues its run; to start over, remove or change --out")
+    args.envs = args.envs or preset.envs
+    return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
+                     _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
+                     quiet=args.quiet, data_root=args.data_root)
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
-        if args.task == "active":
+        if args.preset:
+            result = _preset(args)
+        elif args.task == "active":
             result = _active(args)
         elif not args.out:
             raise UsageError("--out RUN is required")
@@ -98,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise UsageError("--task compare-modes needs --episodes N")
             from mjx_dlo.compare import compare_modes
 
-            result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs,
+            result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs or 256,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
                                    quiet=args.quiet, overwrite=args.overwrite)
     except (UsageError, InputError, RunError) as e:

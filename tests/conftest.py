@@ -3,10 +3,21 @@ happens once per test session (compiles are what CPU test time is made of)."""
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
+# One persistent compilation cache per test session, shared with the subprocesses that tests
+# start (CLI runs, the two-device check): a computation compiled by one simulator, trainer or
+# process is loaded, not compiled again, by the next (measured: a 14 s compile loads in 0.5 s).
+# Fresh per session, so a run's time never depends on an earlier one's leftovers.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx_dlo_jax_cache_")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import numpy as np
 import pytest

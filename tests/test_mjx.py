@@ -32,13 +32,13 @@ def test_mjx_matches_c_mujoco(mjx_short, short_plan):
 
 def test_mjx_repeat_is_identical(mjx_short, short_plan):
     """The same compiled step on the same inputs gives the same bits. Repeated over the first
-    half of the probe (descent and the gripper closing on the cable: contacts appear), which
-    keeps the test at a third of a whole repeat's CPU time."""
+    quarter of the probe (the descent onto the cable, 49 rod-table contacts throughout),
+    which keeps the test at a sixth of a whole repeat's CPU time."""
     sim, out = mjx_short
-    half = {**short_plan, "actions": short_plan["actions"][:6]}
-    again = sim.rollout(np.array([E_LO, E_HI]), **half)
-    assert np.array_equal(again["features"], out["features"][:, :6])
-    assert np.array_equal(again["state"], out["state"][:, :6])
+    part = {**short_plan, "actions": short_plan["actions"][:3]}
+    again = sim.rollout(np.array([E_LO, E_HI]), **part)
+    assert np.array_equal(again["features"], out["features"][:, :3])
+    assert np.array_equal(again["state"], out["state"][:, :3])
 
 
 @pytest.mark.slow  # a batch of one is a second compile (~90 s on 2 cores): in make test-all

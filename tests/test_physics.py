@@ -65,7 +65,7 @@ def cantilever_tip(stiffness: float, length: float, segments: int = 32) -> tuple
     ei = stiffness * cable.second_moment
     forces = jax.jit(lambda x, v: rod.bending_forces(x, v, ei, rest, 0.0))
     data = mujoco.MjData(model)
-    for _ in range(int(25.0 / (omega_1 * dt))):
+    for _ in range(int(12.0 / (omega_1 * dt))):  # e^-12: statics to 1e-5, far inside the tolerance
         x = pos0.copy()
         x[2:] += data.qpos[qadr]
         v = np.zeros_like(x)

@@ -1,0 +1,135 @@
+"""`python train.py --preset paper`: the paper's whole pipeline from one command.
+
+Stages, in order, each kept when finished so that the same command run again continues:
+1. compare-modes (`mjx_dlo.compare`): a dataset of scripted episodes per probing mode and one
+   1D CNN per mode (Sec. III-A). Generation is saved shard by shard and training saves its
+   whole state every 30 s, so a kill loses at most one shard or 30 s of training.
+2. active perception (`mjx_dlo.active`, Sec. II-C/III-B): behaviour cloning, estimator
+   pretraining, joint PPO training, checkpointed every `checkpoint_every` episodes; stopped
+   cleanly by `time_limit`; a finished run evaluates itself on 100 fresh episodes.
+Then `stages.json` and `stages.md` at the top of the run: wall time per stage (summed over
+all invocations of a resumed run) and our numbers beside the paper's.
+
+The stages share nothing but the run directory, so each can also run alone (`train.py --task
+compare-modes`, `train.py --task active`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import TYPE_CHECKING
+
+from mjx_dlo.errors import InputError
+
+if TYPE_CHECKING:  # the stages import JAX, Brax and MuJoCo; train.py's --help and bad input need none
+    from mjx_dlo import active, supervised
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """The scale of a whole pipeline."""
+
+    name: str
+    """What `--preset` calls it."""
+    mode_episodes: int
+    """Scripted episodes per probing mode (paper: 10,000)."""
+    active_episodes: int
+    """Phase-3 (joint PPO) training episodes (paper: 60,000)."""
+    envs: int
+    """Parallel simulated episodes, for generation and RL, unless `--envs` says otherwise."""
+
+
+PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=4096)}
+
+PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
+"""Sec. III-B: the active framework's error on phi over 100 episodes, after 60,000 episodes."""
+
+
+def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
+              impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
+              data_root: str | None = None, env=None) -> dict:
+    """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
+
+    `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
+    kill-safe), the active stage gets what is left and pauses with a checkpoint. `env`
+    replaces the active-perception environment (tests); `data_root` is where the datasets are
+    kept (default `out/modes/data`).
+    """
+    from mjx_dlo import active, compare
+
+    if active_config.episodes != preset.active_episodes:
+        raise InputError(f"the {preset.name} preset trains {preset.active_episodes} active episodes, "
+                         f"not {active_config.episodes}")
+    started = time.time()
+    os.makedirs(out, exist_ok=True)
+    modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
+    modes = compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
+                                  envs=active_config.envs, data_root=data_root, quiet=quiet)
+    left = None if time_limit is None else time_limit - (time.time() - started)
+    if left is not None and left <= 0:
+        return write_stages(out, preset, modes_run, active_run, status="paused")
+    done = _read(os.path.join(active_run, "metrics.json"))
+    if done and done.get("status") == "finished" and os.path.exists(os.path.join(active_run, "eval.json")):
+        return write_stages(out, preset, modes_run, active_run, status="finished")  # nothing left to run
+    summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
+                           time_limit=left)
+    return write_stages(out, preset, modes_run, active_run, status=summary["status"])
+
+
+def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str) -> dict:
+    """stages.json and stages.md from what the two stages wrote."""
+    from mjx_dlo.data import _atomic_json
+    from mjx_dlo.figures import PAPER_MAE
+
+    timings = _read(os.path.join(modes_run, "timings.json")) or {}
+    stages = [(k.removesuffix("_s"), v) for k, v in timings.items() if k.endswith("_s")]
+    metrics = _read(os.path.join(active_run, "metrics.json")) or {}
+    stages += [(f"active_{k}", v) for k, v in metrics.get("seconds", {}).items()]
+    evaluation = metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
+    if evaluation and "seconds" in evaluation:
+        stages.append(("active_eval", evaluation["seconds"]))
+    modes = _read(os.path.join(modes_run, "summary.json")) or {}
+    result = {
+        "preset": dataclasses.asdict(preset), "status": status,
+        "stages": [{"stage": name, "seconds": round(float(s), 2)} for name, s in stages],
+        "total_seconds": round(float(sum(s for _, s in stages)), 2),
+        "modes": {m: {"mae": s["mae"], "rmse": s["rmse"], "paper_mae": PAPER_MAE.get(int(m))} for m, s in modes.items()},
+        "active": {"episodes": metrics.get("episodes"), "status": metrics.get("status"),
+                   "eval": {k: evaluation[k] for k in ("deterministic", "sampled") if evaluation and k in evaluation},
+                   "paper": PAPER_ACTIVE},
+    }
+    _atomic_json(os.path.join(out, "stages.json"), result)
+    _write(os.path.join(out, "stages.md"), _markdown(result))
+    return result
+
+
+def _markdown(r: dict) -> str:
+    lines = [f"# The paper's pipeline ({r['preset']['name']} preset): {r['status']}", "",
+             "| stage | wall time [s] |", "| --- | --- |"]
+    lines += [f"| {s['stage']} | {s['seconds']:.1f} |" for s in r["stages"]]
+    lines += [f"| **total** | **{r['total_seconds']:.1f}** |", "",
+              "| result | ours | paper |", "| --- | --- | --- |"]
+    for m, s in sorted(r["modes"].items()):
+        paper = f"{s['paper_mae']:.4f}" if s["paper_mae"] is not None else "-"
+        lines.append(f"| Mode {m} test MAE (1D CNN) | {s['mae']:.4f} | {paper} |")
+    det = r["active"]["eval"].get("deterministic")
+    if det:
+        lines.append(f"| active eval MAE (deterministic policy) | {det['eval_mae']:.4f} | {PAPER_ACTIVE['eval_mae']} |")
+        lines.append(f"| active eval RMSE (deterministic policy) | {det['eval_rmse']:.4f} | "
+                     f"{PAPER_ACTIVE['eval_rmse']} |")
+    lines.append(f"| active training episodes | {r['active']['episodes']} | {PAPER_ACTIVE['episodes']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _read(path: str) -> dict | None:
+    from mjx_dlo.supervised import _read_json
+
+    return _read_json(path) if os.path.exists(path) else None
+
+
+def _write(path: str, text: str) -> None:
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)

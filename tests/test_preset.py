@@ -1,0 +1,59 @@
+"""`train.py --preset paper` (`mjx_dlo.preset`): the whole pipeline, stage by stage, resumable.
+
+Run at a tiny scale on the synthetic datasets (conftest) and the surrogate environment
+(tests/surrogate.py), with the configs of test_training's compare-modes case and of
+test_active's run, so that every compile is one the session's cache already holds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+import train as train_cli
+from mjx_dlo import preset, supervised
+from test_active import CONFIG as ACTIVE_CONFIG
+from test_active import _env
+
+MODES_CONFIG = supervised.TrainConfig(epochs=6, patience=3, batch_size=8, chunk=6)
+TINY = preset.Preset("tiny", mode_episodes=60, active_episodes=ACTIVE_CONFIG.episodes, envs=ACTIVE_CONFIG.envs)
+
+
+def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
+    out = str(tmp_path / "paper")
+    root = os.path.dirname(synthetic_data[1])
+    run = lambda limit: preset.run_paper(out, TINY, MODES_CONFIG, ACTIVE_CONFIG, impl="jax", time_limit=limit,  # noqa: E731
+                                         quiet=True, data_root=root, env=_env())
+    # A call whose time is up after the mode comparison stops before the RL stage, and says so.
+    first = run(1e-9)
+    assert first["status"] == "paused" and not os.path.exists(os.path.join(out, "active"))
+    assert [s["stage"] for s in first["stages"]] == [
+        "generate_mode1", "generate_mode2", "generate_mode3", "train_mode1", "train_mode2", "train_mode3"]
+    assert set(first["modes"]) == {"1", "2", "3"} and first["modes"]["2"]["paper_mae"] == 0.0049
+    # The next call reuses the finished stage and runs the rest.
+    done = run(None)
+    assert done["status"] == "finished" and done["active"]["episodes"] == ACTIVE_CONFIG.episodes
+    assert done["modes"] == first["modes"]
+    names = [s["stage"] for s in done["stages"]]
+    assert names[:6] == [s["stage"] for s in first["stages"]]
+    assert {"active_behaviour_cloning", "active_estimator_pretraining", "active_joint_training",
+            "active_eval"} <= set(names)
+    assert done["total_seconds"] == pytest.approx(sum(s["seconds"] for s in done["stages"]), abs=0.1)
+    det = done["active"]["eval"]["deterministic"]
+    assert 0 <= det["eval_mae"] <= det["eval_rmse"] <= 1 and done["active"]["paper"]["eval_mae"] == 0.0192
+    with open(os.path.join(out, "stages.json")) as f:
+        assert json.load(f) == json.loads(json.dumps(done))
+    md = open(os.path.join(out, "stages.md")).read()
+    assert "| **total** |" in md and "0.0192" in md and "| Mode 3 test MAE (1D CNN) |" in md
+    # Once finished, running it again trains nothing more and reports the same numbers.
+    again = run(None)
+    assert again["active"] == done["active"] and again["modes"] == done["modes"]
+
+
+def test_a_preset_refuses_its_own_settings_being_changed(capsys):
+    assert train_cli.main(["--preset", "paper", "--episodes", "5"]) == 2
+    assert capsys.readouterr().err.strip().startswith("error: --preset paper fixes")
+    with pytest.raises(Exception, match="trains 60000 active episodes"):
+        preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
