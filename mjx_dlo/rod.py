@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def curvature_binormals(x: jax.Array) -> jax.Array:
@@ -52,3 +53,224 @@ def bending_forces(
     grad = jax.grad(bending_energy)
     g, hv = jax.jvp(lambda y: grad(y, bending_stiffness, rest_lengths), (x,), (v,))
     return -(g + damping * hv)
+
+
+# -- linearly implicit bending (Baraff & Witkin 1998) ---------------------------------------
+#
+# With f(x, v) = -grad V(x) - beta K(x) v, K the bending Hessian, M the (diagonal) vertex
+# masses and MuJoCo's semi-implicit Euler, v_{n+1} = v + dv, x_{n+1} = x + h v_{n+1}, the
+# elastic force taken at x + h (theta v_{n+1} - gamma v) and the damping at v_{n+1},
+# linearised about (x, v), give
+#
+#     (M + (theta h^2 + h beta) K) dv = h (f + f_o - (theta - gamma) h K v),
+#
+# Baraff-Witkin's backward Euler for theta = 1, gamma = 0. The force handed to MuJoCo is
+# f_eff = M dv / h - f_o, which MuJoCo integrates with its constraint, contact and gravity
+# forces (f_eff -> f as h -> 0). f_o is those other forces as MuJoCo found them in the last
+# step (`sim.other_vertex_forces`), or 0: with f_o = 0 the rod is at rest when
+# M (M + a K)^-1 f balances the constraint and contact forces, not f itself, so a grasped
+# rod settled 1-3 mm (dt 1-4 ms, E = 1e6, mode 2) away from the explicit reference; with the
+# last step's f_o it is within 0.08-0.72 mm (`mjx_dlo.timestep`, numbers in config.Scene).
+#
+# K is banded: vertex i's energy term couples vertices i-1..i+1, so K[i, j] = 0 for
+# |i - j| > 2. It is indefinite at bent states (the curvature of kb), which the Gauss-Newton
+# option removes.
+
+BAND = 2
+"""Half bandwidth of K in vertices."""
+
+
+def bending_gradient(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array) -> jax.Array:
+    return jax.grad(bending_energy)(x, bending_stiffness, rest_lengths)
+
+
+def banded_hessian(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array):
+    """grad V (n+1, 3) and the exact Hessian in band form (n+1, 5, 3, 3), where
+    band[i, d] = d^2 V / dx_i dx_{i+d-2} (zero where i+d-2 is off the rod).
+
+    15 Hessian-vector products instead of a dense Hessian's 3 (n+1): vertices coloured by
+    i mod 5 (no two of a colour within 2 of each other), one product per colour and axis,
+    so every row of a product holds exactly one column of its band.
+    """
+    n1 = x.shape[0]
+    width = 2 * BAND + 1
+    colour = jnp.arange(n1) % width
+    tangents = (colour[None, :, None, None] == jnp.arange(width)[:, None, None, None]) * jnp.eye(3)[None, None]
+    tangents = tangents.transpose(0, 3, 1, 2).reshape(width * 3, n1, 3).astype(x.dtype)  # (15, n+1, 3)
+    g, hvp = jax.linearize(lambda y: bending_gradient(y, bending_stiffness, rest_lengths), x)
+    products = jax.vmap(hvp)(tangents).reshape(width, 3, n1, 3)  # [colour, column axis, row, row axis]
+    rows = jnp.arange(n1)[:, None]
+    cols = rows + jnp.arange(width)[None, :] - BAND  # (n+1, 5)
+    picked = products[cols % width, :, rows, :]  # (n+1, 5, column axis, row axis)
+    valid = ((cols >= 0) & (cols < n1))[..., None, None]
+    return g, jnp.where(valid, picked.swapaxes(-1, -2), 0.0)
+
+
+def gauss_newton_band(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array):
+    """grad V and the Gauss-Newton Hessian 2 sum_i w_i J_i^T J_i of V = sum_i w_i |kb_i|^2
+    (J_i = d kb_i / d(x_{i-1}, x_i, x_{i+1})), positive semidefinite by construction, in the
+    band form of `banded_hessian`."""
+    n1 = x.shape[0]
+    weights = bending_stiffness / (rest_lengths[:-1] + rest_lengths[1:])  # (n-1,)
+
+    def kb(triple):  # (3, 3) -> (3,)
+        return curvature_binormals(triple)[0]
+
+    triples = jnp.stack([x[:-2], x[1:-1], x[2:]], axis=1)  # (n-1, 3 vertices, 3)
+    kbs = jax.vmap(kb)(triples)
+    jac = jax.vmap(jax.jacfwd(kb))(triples)  # (n-1, 3 kb, 3 vertices, 3)
+    g_local = 2.0 * weights[:, None, None] * jnp.einsum("ek,ekvc->evc", kbs, jac)
+    h_local = 2.0 * weights[:, None, None, None, None] * jnp.einsum("ekac,ekbd->eabcd", jac, jac)
+    centre = jnp.arange(1, n1 - 1)
+    g = jnp.zeros_like(x)
+    band = jnp.zeros((n1, 2 * BAND + 1, 3, 3), x.dtype)
+    for a in range(3):
+        g = g.at[centre - 1 + a].add(g_local[:, a])
+        for b in range(3):
+            band = band.at[centre - 1 + a, b - a + BAND].add(h_local[:, a, b])
+    return g, band
+
+
+def band_matvec(band: jax.Array, v: jax.Array) -> jax.Array:
+    """K v (n+1, 3) for K in band form (n+1, 5, 3, 3)."""
+    n1 = v.shape[0]
+    padded = jnp.pad(v, ((BAND, BAND), (0, 0)))
+    windows = jnp.stack([padded[d:d + n1] for d in range(2 * BAND + 1)], axis=1)  # (n+1, 5, 3)
+    return jnp.einsum("idab,idb->ia", band, windows)
+
+
+def band_to_dense(band: jax.Array) -> jax.Array:
+    """The (3 (n+1), 3 (n+1)) matrix of a band (for tests)."""
+    n1 = band.shape[0]
+    dense = jnp.zeros((n1, 3, n1, 3), band.dtype)
+    for d in range(2 * BAND + 1):
+        i = np.arange(n1)
+        j = i + d - BAND
+        ok = (j >= 0) & (j < n1)
+        dense = dense.at[i[ok], :, j[ok], :].set(band[ok, d])
+    return dense.reshape(3 * n1, 3 * n1)
+
+
+def _pair_blocks(masses: jax.Array, scale: jax.Array, band: jax.Array):
+    """M + scale K as a block tridiagonal matrix of vertex pairs (pad 49 -> 50 vertices with
+    an identity vertex): diagonal blocks D (P, 6, 6) and sub-diagonal blocks L (P, 6, 6),
+    L[p] = A[p, p-1] (L[0] = 0); the super-diagonal is L[p+1]^T."""
+    n1 = band.shape[0]
+    pad = n1 % 2
+    band = jnp.pad(band, ((0, pad), (0, 0), (0, 0), (0, 0))) * scale
+    mass = jnp.pad(masses, (0, pad), constant_values=1.0)
+    npairs = (n1 + pad) // 2
+    b = band.reshape(npairs, 2, 2 * BAND + 1, 3, 3)
+    eye = jnp.eye(3, dtype=band.dtype)
+    m = mass.reshape(npairs, 2)
+    # Vertex 2p (row 0 of the pair) couples to 2p + c - 2; vertex 2p + 1 to 2p + 1 + c - 2.
+    d00 = b[:, 0, 2] + m[:, 0, None, None] * eye
+    d01 = b[:, 0, 3]
+    d10 = b[:, 1, 1]
+    d11 = b[:, 1, 2] + m[:, 1, None, None] * eye
+    diag = jnp.concatenate([jnp.concatenate([d00, d01], -1), jnp.concatenate([d10, d11], -1)], -2)
+    l00, l01 = b[:, 0, 0], b[:, 0, 1]  # (2p, 2p-2), (2p, 2p-1)
+    l10, l11 = jnp.zeros_like(l00), b[:, 1, 0]  # (2p+1, 2p-2) is 3 apart: zero; (2p+1, 2p-1)
+    lower = jnp.concatenate([jnp.concatenate([l00, l01], -1), jnp.concatenate([l10, l11], -1)], -2)
+    return diag, lower.at[0].set(0.0)
+
+
+def _solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^{-1} b for a small (k, k) a and (k, m) b by Gaussian elimination without pivoting,
+    unrolled into elementwise operations (a is symmetric positive definite here): under
+    vmap it becomes a few fused kernels, where a batched LU is a library call per step."""
+    k = a.shape[-1]
+    a = [[a[i, j] for j in range(k)] for i in range(k)]
+    b = [b[i] for i in range(k)]
+    for p in range(k):
+        inv = 1.0 / a[p][p]
+        for i in range(p + 1, k):
+            factor = a[i][p] * inv
+            for j in range(p + 1, k):
+                a[i][j] = a[i][j] - factor * a[p][j]
+            b[i] = b[i] - factor * b[p]
+    x = [None] * k
+    for i in reversed(range(k)):
+        acc = b[i]
+        for j in range(i + 1, k):
+            acc = acc - a[i][j] * x[j]
+        x[i] = acc / a[i][i]
+    return jnp.stack(x)
+
+
+def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array) -> jax.Array:
+    """(M + scale K)^{-1} rhs (n+1, 3) by block Thomas elimination over vertex pairs
+    (25 blocks of 6 x 6, a `lax.scan` forward and back)."""
+    n1 = rhs.shape[0]
+    diag, lower = _pair_blocks(masses, scale, band)
+    npairs = diag.shape[0]
+    r = jnp.pad(rhs, ((0, 2 * npairs - n1), (0, 0))).reshape(npairs, 6)
+    upper = jnp.concatenate([lower[1:].swapaxes(-1, -2), jnp.zeros_like(lower[:1])])  # A[p, p+1]
+
+    def forward(carry, blocks):
+        c_prev, d_prev = carry
+        dp, lp, up, rp = blocks
+        s = dp - lp @ c_prev
+        sol = _solve_small(s, jnp.concatenate([up, (rp - lp @ d_prev)[:, None]], axis=1))
+        c, d = sol[:, :6], sol[:, 6]
+        return (c, d), (c, d)
+
+    zero = (jnp.zeros((6, 6), rhs.dtype), jnp.zeros(6, rhs.dtype))
+    _, (c, d) = jax.lax.scan(forward, zero, (diag, lower, upper, r))
+
+    def backward(x_next, cd):
+        cp, dp = cd
+        x = dp - cp @ x_next
+        return x, x
+
+    _, x = jax.lax.scan(backward, jnp.zeros(6, rhs.dtype), (c, d), reverse=True)
+    return x.reshape(2 * npairs, 3)[:n1]
+
+
+HESSIANS = ("exact", "gauss_newton")
+
+
+def implicit_bending_forces(
+    x: jax.Array, v: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array, damping: float,
+    masses: jax.Array, timestep: float, hessian: str = "exact", theta: float = 1.0, gamma: float = 0.0,
+    other: jax.Array | None = None,
+) -> jax.Array:
+    """The effective bending force (n+1, 3) [N] of one linearly implicit step of length
+    `timestep` (module text above): f_eff = M dv / h - f_o with
+    (M + (theta h^2 + h beta) K) dv = h (f + f_o - (theta - gamma) h K v), f_o = `other`
+    (the other forces on the vertices, (n+1, 3), or None for 0). `hessian` "exact" uses
+    K = the Hessian of V (in the damping too), "gauss_newton" its positive semidefinite
+    Gauss-Newton part. The step is unconditionally stable for a positive semidefinite K
+    when gamma <= theta and theta + gamma >= 1/2. Its numerical damping adds about
+    (theta - gamma) h to the Rayleigh coefficient beta of the slow modes: h for the default
+    theta = 1, gamma = 0, none for theta = gamma."""
+    if hessian not in HESSIANS:
+        raise ValueError(f"unknown hessian {hessian!r}: choose one of {', '.join(HESSIANS)}")
+    hess = banded_hessian if hessian == "exact" else gauss_newton_band
+    g, band = hess(x, bending_stiffness, rest_lengths)
+    h = jnp.asarray(timestep, x.dtype)
+    kv = band_matvec(band, v)
+    f = -(g + damping * kv)
+    if other is not None:
+        f = f + other
+    dv = solve_banded(masses.astype(x.dtype), theta * h * h + h * damping, band, h * (f - (theta - gamma) * h * kv))
+    f_eff = masses[:, None].astype(x.dtype) * dv / h
+    return f_eff if other is None else f_eff - other
+
+
+INTEGRATIONS = ("explicit", "implicit")
+
+
+def applied_forces(
+    x: jax.Array, v: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array, damping: float,
+    masses: jax.Array, timestep: float, integration: str = "implicit", hessian: str = "exact",
+    theta: float = 1.0, gamma: float = 0.0, other: jax.Array | None = None,
+) -> jax.Array:
+    """The bending force to write into qfrc_applied for one physics step: explicit
+    (`bending_forces`) or linearly implicit (`implicit_bending_forces`)."""
+    if integration == "explicit":
+        return bending_forces(x, v, bending_stiffness, rest_lengths, damping)
+    if integration == "implicit":
+        return implicit_bending_forces(x, v, bending_stiffness, rest_lengths, damping, masses, timestep, hessian,
+                                       theta, gamma, other)
+    raise ValueError(f"unknown bending integration {integration!r}: choose one of {', '.join(INTEGRATIONS)}")

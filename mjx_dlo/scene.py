@@ -219,6 +219,14 @@ class SceneIndex:
     pad_geoms: np.ndarray  # (2,)
     vertex_geoms: np.ndarray  # (49,)
 
+    def vertex_masses(self, model: mujoco.MjModel) -> np.ndarray:
+        """The rod's diagonal mass matrix per vertex (49,) [kg], read from the model: body
+        mass plus armature, which must be equal on a vertex's three slides (it is zero)."""
+        armature = model.dof_armature[self.vertex_dofs]
+        if not np.allclose(armature, armature[:, :1]):
+            raise ValueError("rod vertex dofs have unequal armature: the implicit bending needs M = m_i I")
+        return model.body_mass[self.vertex_bodies] + armature[:, 0]
+
     @classmethod
     def of(cls, model: mujoco.MjModel, cable: Cable = CABLE) -> "SceneIndex":
         def jid(name):

@@ -1,0 +1,176 @@
+"""The rod's linearly implicit bending step (`mjx_dlo.rod.implicit_bending_forces`): its
+banded Hessian and block solve against dense JAX, its limit h -> 0, and its stability and
+accuracy on a free rod in pure JAX (no MuJoCo), where explicit bending blows up."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_dlo import rod
+from mjx_dlo.config import CABLE
+
+N = CABLE.segments
+L = CABLE.segment_length
+REST = jnp.full(N, L)
+MASSES = jnp.asarray(CABLE.vertex_masses)
+BETA = CABLE.damping
+
+# Jitted once per dtype: eager, the block solve's unrolled eliminations dispatch op by op.
+banded_hessian = jax.jit(rod.banded_hessian)
+gauss_newton_band = jax.jit(rod.gauss_newton_band)
+dense_hessian = jax.jit(jax.hessian(rod.bending_energy))
+solve_banded = jax.jit(rod.solve_banded)
+implicit_forces = jax.jit(rod.implicit_bending_forces, static_argnames=("hessian",))
+
+
+@pytest.fixture
+def x64():
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", False)
+
+
+def bent_rod(key, turn: float = 0.3, dtype=jnp.float32) -> jax.Array:
+    """A random 3D polyline of the cable's rest edges: the tangent turns by ~`turn` rad per
+    vertex (0.3 rad is far more than the probes bend it)."""
+    ang = jnp.cumsum(turn * jax.random.normal(key, (N, 2)), axis=0)
+    e = jnp.stack([jnp.cos(ang[:, 0]) * jnp.cos(ang[:, 1]), jnp.sin(ang[:, 0]) * jnp.cos(ang[:, 1]),
+                   jnp.sin(ang[:, 1])], axis=1) * L
+    return jnp.concatenate([jnp.zeros((1, 3)), jnp.cumsum(e, axis=0)]).astype(dtype)
+
+
+def arc(angle: float) -> jax.Array:
+    """The rod bent into a planar circular arc of total turning `angle` (edges at rest length)."""
+    ang = jnp.linspace(0.0, angle, N)
+    e = jnp.stack([jnp.cos(ang), jnp.sin(ang), 0.0 * ang], axis=1) * L
+    return jnp.concatenate([jnp.zeros((1, 3)), jnp.cumsum(e, axis=0)])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_banded_hessian_is_the_dense_hessian(x64, seed):
+    x = bent_rod(jax.random.key(seed), dtype=jnp.float64)
+    ei = 1e6 * CABLE.second_moment
+    g, band = banded_hessian(x, ei, REST)
+    dense = dense_hessian(x, ei, REST).reshape(3 * (N + 1), 3 * (N + 1))
+    scale = float(jnp.abs(dense).max())
+    assert float(jnp.abs(rod.band_to_dense(band) - dense).max()) < 1e-10 * scale
+    assert float(jnp.abs(g - jax.grad(rod.bending_energy)(x, ei, REST)).max()) < 1e-12
+    # The band holds the whole Hessian: nothing lies more than two vertices off the diagonal.
+    blocks = np.abs(np.asarray(dense)).reshape(N + 1, 3, N + 1, 3).max(axis=(1, 3))
+    far = np.abs(np.arange(N + 1)[:, None] - np.arange(N + 1)[None, :]) > rod.BAND
+    assert blocks[far].max() == 0.0
+    # Gauss-Newton: the same gradient, a positive semidefinite Hessian.
+    g_gn, band_gn = gauss_newton_band(x, ei, REST)
+    assert float(jnp.abs(g_gn - g).max()) < 1e-12
+    assert np.linalg.eigvalsh(np.asarray(rod.band_to_dense(band_gn))).min() > -1e-9 * scale
+    v = jax.random.normal(jax.random.key(seed + 10), x.shape, jnp.float64)
+    assert float(jnp.abs(rod.band_matvec(band, v) - (dense @ v.reshape(-1)).reshape(-1, 3)).max()) < 1e-10 * scale
+
+
+@pytest.mark.parametrize("h", [1e-3, 4e-3])
+def test_block_solve_is_the_dense_solve(x64, h):
+    x = bent_rod(jax.random.key(3), dtype=jnp.float64)
+    _, band = banded_hessian(x, 1e6 * CABLE.second_moment, REST)
+    scale = h * h + h * BETA
+    rhs = jax.random.normal(jax.random.key(4), x.shape, jnp.float64)
+    dense = jnp.diag(jnp.repeat(MASSES, 3)) + scale * rod.band_to_dense(band)
+    expected = jnp.linalg.solve(dense, rhs.reshape(-1)).reshape(-1, 3)
+    got = solve_banded(MASSES, scale, band, rhs)
+    assert float(jnp.abs(got - expected).max()) < 1e-10 * float(jnp.abs(expected).max())
+
+
+def test_implicit_force_tends_to_the_explicit_force(x64):
+    x = bent_rod(jax.random.key(5), turn=0.1, dtype=jnp.float64)
+    v = 0.1 * jax.random.normal(jax.random.key(6), x.shape, jnp.float64)
+    ei = 1e6 * CABLE.second_moment
+    f = rod.bending_forces(x, v, ei, REST, BETA)
+    errors = [float(jnp.abs(implicit_forces(x, v, ei, REST, BETA, MASSES, h) - f).max()) for h in (1e-4, 1e-5, 1e-6)]
+    scale = float(jnp.abs(f).max())
+    # The leading difference is -h K (M^-1 (h + beta) f + v), with |K / M| up to omega_max^2 ~ 1.4e6 / s^2.
+    assert errors[-1] < 1e-3 * scale
+    assert errors[1] < 0.2 * errors[0] and errors[2] < 0.2 * errors[1]  # first order in h
+
+
+# -- a free rod in pure JAX: symplectic Euler, inextensible by projection ------------------
+def _project(x, sweeps: int = 4):
+    """Mass-weighted Gauss-Seidel projection of every edge onto its rest length."""
+    w = 1.0 / MASSES.astype(x.dtype)
+
+    def edge(x, i):
+        d = x[i + 1] - x[i]
+        length = jnp.linalg.norm(d)
+        c = (length - L) / (length * (w[i] + w[i + 1])) * d
+        return x.at[i].add(w[i] * c).at[i + 1].add(-w[i + 1] * c), None
+
+    def sweep(x, _):
+        return jax.lax.scan(edge, x, jnp.arange(N))[0], None
+
+    return jax.lax.scan(sweep, x, None, length=sweeps)[0]
+
+
+@jax.jit
+def _free_arc(x0, h, implicit):
+    """0.5 s of the rod released from rest as an arc, no gravity, no contact; symplectic
+    Euler as in MuJoCo (v' = v + h f / m, x' = x + h v'), edges then projected to rest
+    length. Returns the final vertices and the total energy after every step."""
+    ei = 1e6 * CABLE.second_moment
+    masses = MASSES.astype(x0.dtype)
+
+    def step(carry, _):
+        x, v = carry
+        f = jax.lax.cond(implicit, lambda: rod.implicit_bending_forces(x, v, ei, REST, BETA, masses, h),
+                         lambda: rod.bending_forces(x, v, ei, REST, BETA))
+        v1 = v + h * f / masses[:, None]
+        x1 = _project(x + h * v1)
+        v1 = (x1 - x) / h
+        return (x1, v1), 0.5 * jnp.sum(masses[:, None] * v1 * v1) + rod.bending_energy(x1, ei, REST)
+
+    steps = jnp.round(0.5 / h).astype(int)
+    (x, v), energy = jax.lax.scan(lambda c, k: jax.lax.cond(k < steps, step, lambda c, _: (c, jnp.nan), c, k),
+                                  (x0, jnp.zeros_like(x0)), jnp.arange(2000))
+    return x, energy
+
+
+def test_free_rod_at_4_ms_explicit_blows_up_implicit_stays_close():
+    """E = 1e6: the stiffest bending mode has omega ~ 1185 rad/s, so at h = 4 ms omega h ~ 4.7
+    > 2 and symplectic Euler diverges; the implicit step stays within 2 mm of a 0.25 ms
+    explicit solution (measured: 1.6 mm, while the rod's ends move ~70 mm) and its energy
+    falls at every step."""
+    x0 = arc(1.0).astype(jnp.float32)
+    ref, _ = _free_arc(x0, 2.5e-4, False)
+    exploded, _ = _free_arc(x0, 4e-3, False)
+    implicit, energy = _free_arc(x0, 4e-3, True)
+    travel = float(jnp.linalg.norm(ref - x0, axis=1).max())
+    assert travel > 0.03
+    assert not bool(jnp.isfinite(exploded).all()) or float(jnp.abs(exploded - ref).max()) > 1.0
+    assert float(jnp.linalg.norm(implicit - ref, axis=1).max()) < 2e-3
+    energy = np.asarray(energy)[:125]
+    e0 = float(rod.bending_energy(x0, 1e6 * CABLE.second_moment, REST))
+    assert np.isfinite(energy).all() and energy[-1] < 0.9 * e0
+    assert np.diff(np.concatenate([[e0], energy])).max() < 0.0  # damped: never gains energy
+
+
+def test_vertex_mass_matrix_is_diagonal_body_masses():
+    """The implicit step takes M = diag(m_i) per vertex from the model: check it against
+    MuJoCo's own mass matrix (no armature, no coupling to other dofs)."""
+    import mujoco
+
+    from mjx_dlo.scene import SceneIndex, build_model
+
+    model = build_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    index = SceneIndex.of(model)
+    dofs = index.vertex_dofs.ravel()
+    masses = index.vertex_masses(model)
+    assert np.allclose(masses, CABLE.vertex_masses)
+    assert np.allclose(full[np.ix_(dofs, dofs)], np.diag(np.repeat(masses, 3)))
+    others = np.setdiff1d(np.arange(model.nv), dofs)
+    assert np.abs(full[np.ix_(dofs, others)]).max() == 0.0
+    with pytest.raises(ValueError, match="unknown bending integration"):
+        rod.applied_forces(arc(0.5), jnp.zeros((N + 1, 3)), 1.0, REST, BETA, MASSES, 1e-3, "semi")
