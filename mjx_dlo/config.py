@@ -107,6 +107,23 @@ class Scene:
 
     timestep: float = 1.0e-3
     """Physics step [s]."""
+    bending_integration: str = "explicit"
+    """How the rod's bending enters each physics step: "explicit" hands MuJoCo the forces
+    f = -grad V - beta K v at the step's start (`rod.bending_forces`); "implicit" hands it
+    the force of one linearly implicit (Baraff-Witkin) step, f_eff = M dv / h with
+    (M + (h^2 + h beta) K) dv = h (f - h K v) (`rod.implicit_bending_forces`). Both
+    engines (`sim`, `native`) read this one field."""
+    bending_hessian: str = "exact"
+    """K of the implicit step: "exact" (the Hessian of V) or "gauss_newton" (its positive
+    semidefinite part, `rod.gauss_newton_band`)."""
+    bending_theta: float = 1.0
+    bending_gamma: float = 0.0
+    """The implicit step evaluates the elastic force at x + h (theta v_{n+1} - gamma v_n)
+    (`rod.implicit_bending_forces`)."""
+    bending_lagged_forces: bool = True
+    """Filter the last step's other forces on the vertices (constraints, contacts, gravity)
+    through the implicit solve with the bending force, so that a static balance is the
+    physical f + f_other = 0 rather than M (M + a K)^-1 f + f_other = 0."""
     control_hz: float = 10.0
     """Control and recording rate [Hz] (paper)."""
     table_friction: float = 0.3

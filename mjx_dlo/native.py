@@ -17,7 +17,7 @@ import numpy as np
 from mjx_dlo import controller, probes, rod
 from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
 from mjx_dlo.scene import SceneIndex, build_model
-from mjx_dlo.sim import deformation, proprioception
+from mjx_dlo.sim import deformation, other_vertex_forces, proprioception
 
 
 class NativeSimulator:
@@ -29,8 +29,12 @@ class NativeSimulator:
         self.kinematics = controller.arm_kinematics()
         self.vertex_pos0 = self.mj_model.body_pos[self.index.vertex_bodies].copy()
         rest_lengths = jnp.full(cable.segments, cable.segment_length)
+        masses = jnp.asarray(self.index.vertex_masses(self.mj_model))
+        timestep = float(self.mj_model.opt.timestep)
         self._forces = jax.jit(
-            lambda x, v, ei: rod.bending_forces(x, v, ei, rest_lengths, cable.damping)
+            lambda x, v, ei, other=None: rod.applied_forces(
+                x, v, ei, rest_lengths, cable.damping, masses, timestep, scene.bending_integration,
+                scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other)
         )
         self._command = jax.jit(functools.partial(controller.command, self.kinematics))
 
@@ -38,8 +42,11 @@ class NativeSimulator:
         return self.vertex_pos0 + data.qpos[self.index.vertex_qpos]
 
     def physics_step(self, data: mujoco.MjData, stiffness: float) -> None:
+        other = None
+        if self.scene.bending_lagged_forces and self.scene.bending_integration == "implicit":
+            other = other_vertex_forces(data, self.index.vertex_dofs)
         forces = self._forces(
-            self.vertices(data), data.qvel[self.index.vertex_dofs], stiffness * self.cable.second_moment
+            self.vertices(data), data.qvel[self.index.vertex_dofs], stiffness * self.cable.second_moment, other
         )
         data.qfrc_applied[:] = 0.0
         data.qfrc_applied[self.index.vertex_dofs.ravel()] = np.asarray(forces, np.float64).ravel()

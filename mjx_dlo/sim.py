@@ -73,6 +73,7 @@ class Simulator:
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
         self.rest_lengths = jnp.full(cable.segments, cable.segment_length)
+        self.vertex_masses = jnp.asarray(self.index.vertex_masses(self.mj_model), jnp.float32)
         self.tracked = jnp.asarray(cable.tracked_vertices)
 
     # -- sizes -----------------------------------------------------------------------------
@@ -101,9 +102,14 @@ class Simulator:
     # -- stepping --------------------------------------------------------------------------
     def physics_step(self, data: mjx.Data, stiffness: jax.Array) -> mjx.Data:
         """One MJX step with this instant's bending forces applied."""
-        forces = rod.bending_forces(
+        other = None
+        if self.scene.bending_lagged_forces and self.scene.bending_integration == "implicit":
+            other = other_vertex_forces(data, self.index.vertex_dofs)
+        forces = rod.applied_forces(
             self.vertices(data), self.vertex_velocities(data), stiffness * self.cable.second_moment,
-            self.rest_lengths, self.cable.damping,
+            self.rest_lengths, self.cable.damping, self.vertex_masses, self.mj_model.opt.timestep,
+            self.scene.bending_integration, self.scene.bending_hessian, self.scene.bending_theta,
+            self.scene.bending_gamma, other,
         )
         qfrc = jnp.zeros_like(data.qfrc_applied).at[self.index.vertex_dofs].set(forces)
         return mjx.step(self.model, data.replace(qfrc_applied=qfrc))
@@ -212,6 +218,14 @@ class Simulator:
         Every mode shares the same compiled functions: the mode enters only as data.
         """
         return self.rollout(stiffness, **probes.plan(mode_number, self.cable, self.scene, self.probe))
+
+
+def other_vertex_forces(data, vertex_dofs):
+    """Every generalised force but the applied one on the rod's vertex dofs (49, 3) [N], as
+    MuJoCo computed them in the last step: constraints and contacts, passive, actuators,
+    gravity (-qfrc_bias; the slide joints have no Coriolis terms). numpy or jax data."""
+    return (data.qfrc_constraint[vertex_dofs] + data.qfrc_passive[vertex_dofs] + data.qfrc_actuator[vertex_dofs]
+            - data.qfrc_bias[vertex_dofs])
 
 
 def deformation(nodes, rest):
