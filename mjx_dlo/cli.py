@@ -17,6 +17,7 @@ import numpy as np
 
 from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, phi_from_stiffness
 from mjx_dlo.errors import InputError
+from mjx_dlo.rod import INTEGRATIONS as BENDING
 
 
 class UsageError(Exception):
@@ -119,13 +120,54 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    bench = sub.add_parser("bench", help="throughput benchmark (not a test)")
-    bench.add_argument("--envs", type=_positive(int), default=64, help="parallel environments")
-    bench.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto")
+    bench = sub.add_parser("bench", help="throughput benchmark (not a test): one JSON line per configuration")
+    bench.add_argument("--envs", type=_list(_positive(int)), default=(64,),
+                       help="parallel environments, e.g. 1024,4096,16384")
+    bench.add_argument("--impl", type=_list(_choice(("auto", "jax", "warp"))), default=("auto",),
+                       help="MJX implementations, e.g. jax,warp")
+    bench.add_argument("--bending", type=_list(_choice(BENDING)), default=(SCENE.bending_integration,),
+                       help="bending integration, e.g. explicit,implicit")
+    bench.add_argument("--timestep", type=_list(_timestep), default=(SCENE.timestep * 1e3,),
+                       help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
     bench.add_argument("--seconds", type=_positive(float), default=1.0,
                        help="simulated seconds per environment to time (after one warm-up step)")
     bench.add_argument("--mode", type=_mode, default=2)
+    bench.add_argument("--training", action="store_true",
+                       help="instead: active-perception training episodes/s end to end (a short run per --envs)")
+    bench.add_argument("--iterations", type=_positive(int), default=2, help="--training: phase-3 iterations")
+    bench.add_argument("--out", help="also append the JSON lines to this file")
     return p
+
+
+def _list(parse):
+    """An argparse type: a comma-separated list of `parse`d values."""
+
+    def parse_list(text: str) -> tuple:
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r} is an empty list")
+        return tuple(parse(t) for t in items)
+
+    return parse_list
+
+
+def _choice(options: tuple[str, ...]):
+    def parse(text: str) -> str:
+        if text not in options:
+            raise argparse.ArgumentTypeError(f"{text!r}: choose from {', '.join(options)}")
+        return text
+
+    return parse
+
+
+def _timestep(text: str) -> float:
+    """A physics step in ms that divides the control interval into whole steps."""
+    value = _positive(float)(text)
+    substeps = 1e3 / (SCENE.control_hz * value)
+    if abs(substeps - round(substeps)) > 1e-9:
+        raise argparse.ArgumentTypeError(f"timestep {text} ms does not divide the {1e3 / SCENE.control_hz:g} ms "
+                                         "control interval")
+    return value
 
 
 def simulate(args) -> dict:
@@ -205,43 +247,83 @@ def generate(args) -> dict:
 
 
 def bench(args) -> dict:
+    """Every combination of --impl x --bending x --timestep x --envs, one JSON line each as it
+    finishes (and to --out); returns them all. Ratios between lines of one run are fair;
+    absolute numbers only on the device they name."""
+    if args.out and not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        raise InputError(f"output directory {os.path.dirname(os.path.abspath(args.out))} does not exist")
+    runs = []
+    if args.training:
+        configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
+    else:
+        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3) for impl in args.impl
+                   for b in args.bending for dt in args.timestep for n in args.envs]
+    for config in configs:
+        result = bench_training(**config, iterations=args.iterations) if args.training else \
+            bench_physics(**config, seconds=args.seconds, mode=args.mode)
+        line = json.dumps(result)
+        print(line, flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(line + "\n")
+        runs.append(result)
+    return {"runs": runs}
+
+
+def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int) -> dict:
+    """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
     from mjx_dlo import probes
     from mjx_dlo.sim import Simulator
 
-    sim = Simulator(impl=args.impl, nworld=args.envs)
-    plan = probes.plan(args.mode)
-    steps = max(1, int(round(args.seconds * SCENE.control_hz)))
-    stiffness = jnp.geomspace(E_MIN, E_MAX, args.envs).astype(jnp.float32)
+    scene = dataclasses.replace(SCENE, timestep=timestep, bending_integration=bending)
+    sim = Simulator(impl=impl, scene=scene, nworld=envs)
+    plan = probes.plan(mode, scene=scene, probe=PROBE)
+    steps = max(1, int(round(seconds * scene.control_hz)))
+    stiffness = jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32)
     f = sim.batched
     t0 = time.perf_counter()
     state = f["init"](stiffness, plan["q0"], plan["tcp0"], plan["pinned"])
-    state = f["step"](state, jnp.zeros((args.envs, 4)))  # warm-up: compiles
+    state = f["step"](state, jnp.zeros((envs, 4)))  # warm-up: compiles
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
     actions = jnp.asarray(plan["actions"])
     t0 = time.perf_counter()
     for k in range(steps):
-        state = f["step"](state, jnp.broadcast_to(actions[k % (len(actions) - 1)], (args.envs, 4)))
+        state = f["step"](state, jnp.broadcast_to(actions[k % (len(actions) - 1)], (envs, 4)))
     jax.block_until_ready(state)
     wall = time.perf_counter() - t0
-    env_steps = args.envs * steps * SCENE.substeps
-    finite = bool(np.isfinite(np.asarray(state.data.qpos)).all())
+    env_steps = envs * steps * scene.substeps
     return {
-        "env_steps_per_s": env_steps / wall,
-        "episodes_per_s": env_steps / wall / (PROBE.duration / SCENE.timestep),
-        "simulated_s_per_wall_s": env_steps * SCENE.timestep / wall,
-        "envs": args.envs,
-        "impl": sim.impl,
-        "device": str(jax.devices()[0]),
-        "timestep": SCENE.timestep,
-        "seconds": steps / SCENE.control_hz,
-        "wall_s": wall,
-        "warmup_s": compile_s,
-        "finite": finite,
+        "what": "physics", "env_steps_per_s": env_steps / wall,
+        "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
+        "simulated_s_per_wall_s": env_steps * timestep / wall,
+        "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep,
+        "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
+        "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
     }
+
+
+def bench_training(envs: int, impl: str, iterations: int) -> dict:
+    """Active-perception training, end to end (phases 1-2, compile, `iterations` phase-3
+    iterations of `envs` episodes), in a temporary run directory."""
+    import jax
+
+    from mjx_dlo.active import ActiveConfig, train
+
+    with tempfile.TemporaryDirectory() as run:
+        t0 = time.perf_counter()
+        summary = train(os.path.join(run, "bench"), ActiveConfig(envs=envs, episodes=envs * iterations),
+                        impl=impl, quiet=True, eval_episodes=0)
+        wall = time.perf_counter() - t0
+    return {"what": "training", "envs": envs, "impl": impl, "iterations": iterations,
+            "episodes": summary["episodes"], "end_to_end_s": wall, "seconds": summary["seconds"],
+            **{k: summary.get(k) for k in ("episodes_per_s", "episodes_per_s_end_to_end", "env_steps_per_s",
+                                           "physics_steps_per_s")}, "device": str(jax.devices()[0])}
 
 
 COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench}

@@ -174,3 +174,17 @@ def test_vertex_mass_matrix_is_diagonal_body_masses():
     assert np.abs(full[np.ix_(dofs, others)]).max() == 0.0
     with pytest.raises(ValueError, match="unknown bending integration"):
         rod.applied_forces(arc(0.5), jnp.zeros((N + 1, 3)), 1.0, REST, BETA, MASSES, 1e-3, "semi")
+
+
+@pytest.mark.slow  # a 0.25 ms reference episode (~30 s, cached under /tmp) and one at the default step
+def test_default_step_is_within_1_mm_of_the_reference():
+    """The scene's default time step and bending integration, in the C engine, against an
+    explicit 0.25 ms step on the stiffest cable (mjx_dlo.timestep; the sweep over every
+    mode, E and step is benchmarks/timestep_accuracy.py)."""
+    from mjx_dlo import timestep
+    from mjx_dlo.config import SCENE
+
+    row = timestep.measure(2, 1e6, timestep.Setting(SCENE.timestep, SCENE.bending_integration))
+    assert not row["diverged"]
+    assert row["max_mm"] < 1.0, row
+    assert row["slip_mm"] < 5.0, row

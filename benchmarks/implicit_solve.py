@@ -1,0 +1,105 @@
+"""Cost of the rod's bending step under vmap over many environments, explicit against the
+linearly implicit variants, on whatever device jax runs on (meant for the GPU).
+
+Imports `mjx_dlo/rod.py` by path (it needs only jax), so it runs on a machine without
+mujoco or brax. One JSON line per (variant, envs): microseconds per batched call.
+
+    python benchmarks/implicit_solve.py [ENVS ...]
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_spec = importlib.util.spec_from_file_location("rod", os.path.join(os.path.dirname(__file__), "..", "mjx_dlo", "rod.py"))
+rod = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(rod)
+
+N, L, R = 48, 0.02, 0.0075
+I = np.pi * R**4 / 4
+REST = jnp.full(N, L)
+MASSES = jnp.full(N + 1, 1000.0 * np.pi * R**2 * L).at[jnp.array([0, N])].multiply(0.5)
+BETA, H = 2e-4, 2e-3
+
+
+def _dense_solve(x, v, ei, cholesky: bool):
+    g, band = rod.banded_hessian(x, ei, REST)
+    kv = rod.band_matvec(band, v)
+    f = -(g + BETA * kv)
+    a = jnp.diag(jnp.repeat(MASSES, 3)) + (H * H + H * BETA) * rod.band_to_dense(band)
+    rhs = (H * (f - H * kv)).reshape(-1)
+    if cholesky:
+        dv = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), rhs)
+    else:
+        dv = jnp.linalg.solve(a, rhs)
+    return MASSES[:, None] * dv.reshape(-1, 3) / H
+
+
+def _library_blocks(x, v, ei):
+    """Block Thomas with jnp.linalg.solve for each 6 x 6 block instead of the unrolled one."""
+    original = rod._solve_small
+    rod._solve_small = jnp.linalg.solve
+    try:
+        return rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H)
+    finally:
+        rod._solve_small = original
+
+
+VARIANTS = {
+    "explicit": lambda x, v, ei: rod.bending_forces(x, v, ei, REST, BETA),
+    "hessian_only": lambda x, v, ei: rod.banded_hessian(x, ei, REST)[1],
+    "gauss_newton_only": lambda x, v, ei: rod.gauss_newton_band(x, ei, REST)[1],
+    "implicit_block_thomas": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H),
+    "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
+                                                                          "gauss_newton"),
+    "implicit_block_thomas_lu": _library_blocks,
+    "implicit_dense_lu": lambda x, v, ei: _dense_solve(x, v, ei, False),
+    "implicit_dense_cholesky": lambda x, v, ei: _dense_solve(x, v, ei, True),
+}
+
+
+def states(envs: int, key=jax.random.key(0)):
+    s = jnp.arange(N + 1) * L
+    amp = 0.02 * jax.random.uniform(key, (envs, 1))
+    x = jnp.stack([0.5 + amp * jnp.sin(3 * s / 0.96)[None], jnp.broadcast_to(s - 0.48, (envs, N + 1)),
+                   jnp.full((envs, N + 1), 0.0075)], axis=-1)
+    v = 0.01 * jax.random.normal(key, (envs, N + 1, 3))
+    ei = I * 10.0 ** jax.random.uniform(key, (envs,), minval=4.0, maxval=6.0)
+    return x, v, ei
+
+
+def time_variant(name: str, envs: int, repeats: int = 50) -> dict:
+    fn = jax.jit(jax.vmap(VARIANTS[name]))
+    x, v, ei = states(envs)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(x, v, ei))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        out = fn(x, v, ei)
+    jax.block_until_ready(out)
+    us = (time.perf_counter() - t0) / repeats * 1e6
+    return {"variant": name, "envs": envs, "us_per_call": us, "ns_per_env": us * 1e3 / envs,
+            "compile_s": compile_s, "device": str(jax.devices()[0])}
+
+
+if __name__ == "__main__":
+    sizes = [int(a) for a in sys.argv[1:]] or [1024, 4096, 16384]
+    names = [n for n in VARIANTS if n in os.environ.get("VARIANTS", ",".join(VARIANTS)).split(",")]
+    # Agreement of the variants on one batch, before timing them.
+    x, v, ei = states(8)
+    ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
+    for n in ("implicit_block_thomas", "implicit_block_thomas_lu", "implicit_dense_cholesky"):
+        err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
+        print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err}), flush=True)
+    for envs in sizes:
+        for name in names:
+            print(json.dumps(time_variant(name, envs)), flush=True)
