@@ -70,12 +70,24 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return write_stages(out, preset, modes_run, active_run, status="paused")
-    done = _read(os.path.join(active_run, "metrics.json"))
-    if done and done.get("status") == "finished" and os.path.exists(os.path.join(active_run, "eval.json")):
+    if _finished(active_run, active_config):
         return write_stages(out, preset, modes_run, active_run, status="finished")  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
                            time_limit=left)
     return write_stages(out, preset, modes_run, active_run, status=summary["status"])
+
+
+def _finished(run: str, config: active.ActiveConfig) -> bool:
+    """Whether `run` holds this config's finished, evaluated run (then nothing is left to do;
+    any other run goes to `active.train`, which continues it or says why it cannot)."""
+    import json
+
+    metrics, spec = _read(os.path.join(run, "metrics.json")), _read(os.path.join(run, "run.json"))
+    wanted = {k: v for k, v in dataclasses.asdict(config).items() if k != "episodes"}
+    return bool(metrics and spec and metrics.get("status") == "finished"
+                and metrics.get("episodes", 0) >= config.episodes
+                and spec.get("config") == json.loads(json.dumps(wanted))
+                and os.path.exists(os.path.join(run, "eval.json")))
 
 
 def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str) -> dict:

@@ -7,13 +7,15 @@ test_active's run, so that every compile is one the session's cache already hold
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
 import pytest
 
 import train as train_cli
-from mjx_dlo import preset, supervised
+from mjx_dlo import active, preset, supervised
+from mjx_dlo.errors import InputError
 from test_active import CONFIG as ACTIVE_CONFIG
 from test_active import _env
 
@@ -24,6 +26,12 @@ TINY = preset.Preset("tiny", mode_episodes=60, active_episodes=ACTIVE_CONFIG.epi
 def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     out = str(tmp_path / "paper")
     root = os.path.dirname(synthetic_data[1])
+    spy = []
+    train = active.train
+
+    def counted(*args, **kwargs):
+        spy.append(kwargs.get("time_limit"))
+        return train(*args, **kwargs)
     run = lambda limit: preset.run_paper(out, TINY, MODES_CONFIG, ACTIVE_CONFIG, impl="jax", time_limit=limit,  # noqa: E731
                                          quiet=True, data_root=root, env=_env())
     # A call whose time is up after the mode comparison stops before the RL stage, and says so.
@@ -33,7 +41,10 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
         "generate_mode1", "generate_mode2", "generate_mode3", "train_mode1", "train_mode2", "train_mode3"]
     assert set(first["modes"]) == {"1", "2", "3"} and first["modes"]["2"]["paper_mae"] == 0.0049
     # The next call reuses the finished stage and runs the rest.
-    done = run(None)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(active, "train", counted)
+        done = run(None)
+    assert spy == [None]
     assert done["status"] == "finished" and done["active"]["episodes"] == ACTIVE_CONFIG.episodes
     assert done["modes"] == first["modes"]
     names = [s["stage"] for s in done["stages"]]
@@ -48,8 +59,14 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     md = open(os.path.join(out, "stages.md")).read()
     assert "| **total** |" in md and "0.0192" in md and "| Mode 3 test MAE (1D CNN) |" in md
     # Once finished, running it again trains nothing more and reports the same numbers.
-    again = run(None)
-    assert again["active"] == done["active"] and again["modes"] == done["modes"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(active, "train", counted)
+        again = run(None)
+    assert spy == [None] and again["active"] == done["active"] and again["modes"] == done["modes"]
+    # Another setting is not taken for a finished run: the RL stage refuses it, in one line.
+    with pytest.raises(InputError, match="another setting"):
+        preset.run_paper(out, TINY, MODES_CONFIG, dataclasses.replace(ACTIVE_CONFIG, seed=1), impl="jax",
+                         quiet=True, data_root=root, env=_env())
 
 
 def test_a_preset_refuses_its_own_settings_being_changed(capsys):
