@@ -257,20 +257,25 @@ class Trainer:
         action ('label'). Returns per-episode arrays, batch first, with a validity flag."""
         env, dist = self.env, self.network.parametric_action_distribution
         k_reset, key = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k_reset, self.local_envs))
+        with jax.named_scope("physics"):
+            state = jax.vmap(env.reset)(jax.random.split(k_reset, self.local_envs))
         def control_step(carry, t):
             state, key = carry
             key, k, k_expert = jax.random.split(key, 3)
-            logits = self.network.policy_network.apply(normaliser, agent.policy, state.obs)
-            gaussian = dist.create_dist(logits)
-            raw = gaussian.loc + noise * gaussian.scale * jax.random.normal(k, gaussian.loc.shape)
-            label = jax.vmap(env.expert)(state.obs)
-            noisy = label + self.config.bc_noise * jax.random.normal(k_expert, label.shape)
-            raw = jnp.where(scripted, jnp.arctanh(jnp.clip(noisy, -0.999, 0.999)), raw)
-            action = dist.postprocess(raw)
-            record = {"obs": state.obs, "raw_action": raw, "log_prob": dist.log_prob(logits, raw), "action": action,
+            with jax.named_scope("policy"):  # the network's forward pass, the expert, the sample
+                logits = self.network.policy_network.apply(normaliser, agent.policy, state.obs)
+                gaussian = dist.create_dist(logits)
+                raw = gaussian.loc + noise * gaussian.scale * jax.random.normal(k, gaussian.loc.shape)
+                label = jax.vmap(env.expert)(state.obs)
+                noisy = label + self.config.bc_noise * jax.random.normal(k_expert, label.shape)
+                raw = jnp.where(scripted, jnp.arctanh(jnp.clip(noisy, -0.999, 0.999)), raw)
+                action = dist.postprocess(raw)
+                log_prob = dist.log_prob(logits, raw)
+            record = {"obs": state.obs, "raw_action": raw, "log_prob": log_prob, "action": action,
                       "label": label, "std": gaussian.scale, **_physics(state)}
-            return (jax.vmap(env.step)(state, action), key), record
+            with jax.named_scope("physics"):
+                state = jax.vmap(env.step)(state, action)
+            return (state, key), record
 
         (final, _), rec = jax.lax.scan(control_step, (state, key), jnp.arange(self.steps))
         rec = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)  # (envs, T, ...)
@@ -299,7 +304,8 @@ class Trainer:
 
         def body(carry, k):
             params, opt = carry
-            traj, phi, weight = replay.sample(learner.buffer, k, batch)
+            with jax.named_scope("replay"):
+                traj, phi, weight = replay.sample(learner.buffer, k, batch)
             value, grad = jax.value_and_grad(loss_fn)(params, traj, phi, weight)
             grad = jax.lax.psum(grad, AXIS)
             updates, opt = self.estimator_optimizer.update(grad, opt, params)
@@ -317,50 +323,57 @@ class Trainer:
         cfg = self.config
         key, next_key = jax.random.split(jax.random.wrap_key_data(learner.key))  # replicated
         k_roll, k_est, k_ppo = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)), 3)
-        ep = self._rollout(learner.agent, learner.normaliser, k_roll, 1.0, False)
+        # Named scopes label the compiled ops by part of the step (benchmarks/profile_step.py
+        # reads them back from the HLO's op_name metadata); they change nothing else.
+        ep = self._rollout(learner.agent, learner.normaliser, k_roll, 1.0, False)  # physics, policy
         valid = ep["valid"].astype(jnp.float32)
         traj = trajectory(ep["obs"], ep["action"])
 
         # Eq. (2) with the current estimator, then the estimator learns from the new episodes.
-        phi_pred = self._estimate(learner, traj)
-        reward, parts = rewards.batched_episode_rewards(ep["tcp"], ep["nodes"], ep["opening"], phi_pred, ep["phi"],
-                                                        learner.episodes, cfg.reward)
-        reward = reward * valid[:, None]
-        error = phi_pred - ep["phi"]
-        metrics = {"mae": _weighted(jnp.abs(error), valid), "rmse": jnp.sqrt(_weighted(error**2, valid)),
-                   "return": _weighted(jnp.sum(reward, axis=1), valid),
-                   **{k: _weighted(v, valid) for k, v in parts.items()},
-                   "action_std": _weighted(jnp.mean(ep["std"], axis=(1, 2)), valid),
-                   "faults": jax.lax.psum(jnp.sum(1.0 - valid), AXIS)}
-        learner = learner.replace(buffer=replay.add(learner.buffer, traj, ep["phi"], ep["valid"]))
-        learner, metrics["estimator_loss"] = self._estimator_steps(learner, k_est, cfg.estimator_steps)
+        with jax.named_scope("estimator_inference"):
+            phi_pred = self._estimate(learner, traj)
+        with jax.named_scope("rewards"):
+            reward, parts = rewards.batched_episode_rewards(ep["tcp"], ep["nodes"], ep["opening"], phi_pred,
+                                                            ep["phi"], learner.episodes, cfg.reward)
+            reward = reward * valid[:, None]
+            error = phi_pred - ep["phi"]
+            metrics = {"mae": _weighted(jnp.abs(error), valid), "rmse": jnp.sqrt(_weighted(error**2, valid)),
+                       "return": _weighted(jnp.sum(reward, axis=1), valid),
+                       **{k: _weighted(v, valid) for k, v in parts.items()},
+                       "action_std": _weighted(jnp.mean(ep["std"], axis=(1, 2)), valid),
+                       "faults": jax.lax.psum(jnp.sum(1.0 - valid), AXIS)}
+        with jax.named_scope("replay"):
+            learner = learner.replace(buffer=replay.add(learner.buffer, traj, ep["phi"], ep["valid"]))
+        with jax.named_scope("estimator_update"):  # its buffer samples are scoped "replay"
+            learner, metrics["estimator_loss"] = self._estimator_steps(learner, k_est, cfg.estimator_steps)
 
         # PPO: one update per group, under the observation statistics the episodes were
         # collected with (so that an update starts at ratio 1); the statistics take in the
         # new episodes afterwards.
-        normaliser = learner.normaliser
-        groups = cfg.updates_per_iteration
-        group = lambda x: x.reshape(groups, x.shape[0] // groups, *x.shape[1:])  # noqa: E731
-        batch = ppo.Batch(obs=group(ep["obs"]), raw_action=group(ep["raw_action"]), log_prob=group(ep["log_prob"]),
-                          reward=group(reward), weight=group(valid))
+        with jax.named_scope("ppo_update"):  # GAE, losses, optimiser, observation statistics
+            normaliser = learner.normaliser
+            groups = cfg.updates_per_iteration
+            group = lambda x: x.reshape(groups, x.shape[0] // groups, *x.shape[1:])  # noqa: E731
+            batch = ppo.Batch(obs=group(ep["obs"]), raw_action=group(ep["raw_action"]), log_prob=group(ep["log_prob"]),
+                              reward=group(reward), weight=group(valid))
 
-        def one_update(carry, data):
-            agent, opt, key = carry
-            key, k = jax.random.split(key)
-            agent, opt, m = ppo.update(
-                agent, opt, self.agent_optimizer, self.network, normaliser, ppo.Batch(*data), k,
-                epochs=cfg.epochs, minibatch=cfg.minibatch // len(self.devices), gamma=cfg.gamma,
-                lam=cfg.gae_lambda, clip=cfg.clip, entropy_cost=cfg.entropy_cost, value_cost=cfg.value_cost,
-                axis=AXIS)
-            return (agent, opt, key), m
+            def one_update(carry, data):
+                agent, opt, key = carry
+                key, k = jax.random.split(key)
+                agent, opt, m = ppo.update(
+                    agent, opt, self.agent_optimizer, self.network, normaliser, ppo.Batch(*data), k,
+                    epochs=cfg.epochs, minibatch=cfg.minibatch // len(self.devices), gamma=cfg.gamma,
+                    lam=cfg.gae_lambda, clip=cfg.clip, entropy_cost=cfg.entropy_cost, value_cost=cfg.value_cost,
+                    axis=AXIS)
+                return (agent, opt, key), m
 
-        fields = (batch.obs, batch.raw_action, batch.log_prob, batch.reward, batch.weight)
-        (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
-                                                          fields)
-        metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
-        steps_valid = jnp.broadcast_to(valid[:, None], ep["obs"].shape[:2])
-        normaliser = running_statistics.update(normaliser, ep["obs"], weights=steps_valid, pmap_axis_name=AXIS,
-                                               std_min_value=cfg.obs_std_floor)
+            fields = (batch.obs, batch.raw_action, batch.log_prob, batch.reward, batch.weight)
+            (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
+                                                              fields)
+            metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
+            steps_valid = jnp.broadcast_to(valid[:, None], ep["obs"].shape[:2])
+            normaliser = running_statistics.update(normaliser, ep["obs"], weights=steps_valid, pmap_axis_name=AXIS,
+                                                   std_min_value=cfg.obs_std_floor)
         learner = learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser,
                                   key=jax.random.key_data(next_key), iteration=learner.iteration + 1,
                                   episodes=learner.episodes + cfg.envs)
