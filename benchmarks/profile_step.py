@@ -20,6 +20,9 @@ policy, empty replay buffer): the same computation as in training, not the same 
     PYTHONPATH=. python3 benchmarks/profile_step.py --envs 4096 --impl warp --out DIR \\
         [--iterations 2] [--memory-envs 1024,4096,16384]
 
+`--stages memory` and then `--stages time,trace` into the same --out split a run that would
+not fit one sitting (the second keeps the first's memory rows).
+
 Bad input gets one line on stderr and exit status 2.
 """
 
@@ -210,6 +213,11 @@ def run(args, env_for=None) -> dict:
               "episodes_per_update": per_update, "minibatch": minibatch, "buffer": main.config.buffer,
               "control_steps_per_episode": env.episode_steps, "substeps": getattr(env, "substeps", 1)}
     path = os.path.join(out, "profile.json")
+    if "memory" not in args.stages and os.path.exists(path):  # an earlier memory stage into this --out
+        with open(path) as f:
+            earlier = json.load(f)
+        if "memory" in earlier and earlier.get("device_kind") == report["device_kind"]:
+            report["memory"] = earlier["memory"]
     _write_json(path, report)
 
     # -- memory: compiled from abstract values, nothing allocated --------------------------------
