@@ -1,4 +1,4 @@
-"""`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench.
+"""`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench, identifiability.
 
 Bad input gets one line on stderr and exit status 2, and leaves no output file behind.
 """
@@ -136,7 +136,39 @@ def parser() -> argparse.ArgumentParser:
                        help="instead: active-perception training episodes/s end to end (a short run per --envs)")
     bench.add_argument("--iterations", type=_positive(int), default=2, help="--training: phase-3 iterations")
     bench.add_argument("--out", help="also append the JSON lines to this file")
+
+    ident = sub.add_parser("identifiability",
+                           help="sensitivity of the trajectories to phi, Fisher information and Cramer-Rao bounds")
+    ident.add_argument("--modes", type=_list(_mode), default=MODES, help="probing modes, e.g. 1,2,3")
+    ident.add_argument("--out", required=True, help="output directory (created; cached episodes in it are reused)")
+    ident.add_argument("--method", choices=("fd", "jvp", "both"), default="fd",
+                       help="fd: central differences in MuJoCo's C engine; jvp: jax.jvp through MJX (impl jax); "
+                            "both: each, and where they disagree")
+    ident.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto",
+                       help="MJX implementation of the jvp engine (only jax has derivatives)")
+    ident.add_argument("--stiffness-points", type=_at_least(2), default=9,
+                       help="stiffnesses on a log grid over [1e4, 1e6] Pa")
+    ident.add_argument("--sigma-mm", type=_positive(float), default=1.0,
+                       help="standard deviation of the Gaussian noise on every node coordinate [mm]")
+    ident.add_argument("--h", type=_positive(float), default=0.02, help="central-difference step in phi")
+    ident.add_argument("--probe", choices=("paper", "short"), default="paper",
+                       help="paper: the 8 s probe; short: the 1.2 s test probe (config.SHORT_PROBE, for MJX on a CPU)")
     return p
+
+
+def _at_least(low: int):
+    """An argparse type: an integer >= low."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is less than {low}")
+        return value
+
+    return parse
 
 
 def _list(parse):
@@ -326,7 +358,14 @@ def bench_training(envs: int, impl: str, iterations: int) -> dict:
                                            "physics_steps_per_s")}, "device": str(jax.devices()[0])}
 
 
-COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench}
+def identifiability(args) -> dict:
+    from mjx_dlo.identifiability import command
+
+    return command(args)
+
+
+COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench,
+            "identifiability": identifiability}
 
 def main(argv: list[str] | None = None) -> int:
     try:

@@ -236,6 +236,14 @@ SCENE = Scene()
 PANDA = Panda()
 PROBE = Probe()
 
+SHORT_PROBE = dataclasses.replace(
+    PROBE, duration=1.2, approach_height=0.01, t_descend=(0.0, 0.2), t_close=(0.2, 0.5),
+    t_lift=(0.5, 0.7), t_drag=(0.7, 1.2), drag=0.03,
+)
+"""A 1.2 s probe with the same phases as the paper's, for MJX on a CPU, whose JAX
+implementation runs the full scene at ~30 env-steps/s on 2 cores (an 8 s episode would take
+minutes): the tests' probe and `identifiability --probe short`."""
+
 MODES = (1, 2, 3)
 """Probing modes (paper Fig. 1): 1 midpoint grasp, one end pinned; 2 midpoint grasp,
 free ends; 3 quarter-point grasp, free ends."""

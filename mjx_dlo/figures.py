@@ -104,3 +104,69 @@ def training_curves(rows: list[dict], window: int, path: str, paper: dict) -> No
     axes[1].set_title("(b) RMSE")
     _save(fig, path)
     plt.close(fig)
+
+
+# -- identifiability (mjx_dlo.identifiability) ---------------------------------------------
+def crb_vs_stiffness(result: dict, path: str) -> None:
+    """The Cramer-Rao bound on phi (std) and the efficient estimator's MAE against E, per mode."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8))
+    for m, report in sorted(result["modes"].items()):
+        e = [p["stiffness_pa"] for p in report["points"]]
+        ax.plot(e, [p["crb_phi"] for p in report["points"]], "o-", color=f"C{int(m) - 1}", label=f"Mode {m}: CRB")
+        ax.plot(e, [p["expected_mae_bound"] for p in report["points"]], ":", color=f"C{int(m) - 1}", lw=1,
+                label=f"Mode {m}: " + r"$\sqrt{2/\pi}$ CRB (MAE)")
+    ax.set(xscale="log", yscale="log", xlabel="bending stiffness E [Pa]", ylabel=r"bound on $\phi$",
+           title=f"Cramer-Rao bound, node noise {result['sigma_m'] * 1e3:g} mm ({result['method']})")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    _save(fig, path)
+
+
+def information_vs_time(result: dict, path: str) -> None:
+    """Per mode: each record's share of the Fisher information (top) and the bound of an
+    episode stopped at t (bottom), one line per stiffness, the probe's phases marked."""
+    plt = _pyplot()
+    modes = sorted(result["modes"])
+    t = np.asarray(result["times_s"])
+    fig, axes = plt.subplots(2, len(modes), figsize=(4.4 * len(modes), 6), sharex=True, squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for col, m in enumerate(modes):
+        top, bottom = axes[0, col], axes[1, col]
+        for p in result["modes"][m]["points"]:
+            info = np.asarray(p["information_per_step"])
+            color = cmap(p["phi"])
+            top.plot(t, info / info.sum(), color=color, lw=1)
+            crb = np.array([np.nan if c is None else c for c in p["cumulative_crb"]])
+            bottom.plot(t, crb, color=color, lw=1, label=f"E {p['stiffness_pa']:.0e}")
+        for ax in (top, bottom):
+            for name, (t0, t1) in result["phases_s"].items():
+                ax.axvline(t0, color="k", lw=0.5, alpha=0.4)
+                if ax is top:
+                    ax.text((t0 + min(t1, t[-1])) / 2, 1.0, name, transform=ax.get_xaxis_transform(),
+                            ha="center", va="bottom", fontsize=7)
+            ax.grid(alpha=0.3)
+        top.set_title(f"Mode {m}", pad=14)
+        top.set_ylabel("share of the information per record")
+        bottom.set(yscale="log", xlabel="t [s]", ylabel=r"CRB on $\phi$ of the episode up to t")
+    axes[1, -1].legend(fontsize=6)
+    _save(fig, path)
+
+
+def jvp_vs_fd(result: dict, path: str) -> None:
+    """Per mode, |S_jvp - S_fd| / |S_fd| per record, one line per stiffness."""
+    plt = _pyplot()
+    modes = sorted(result["modes"])
+    t = np.asarray(result["times_s"])
+    fig, axes = plt.subplots(1, len(modes), figsize=(4.4 * len(modes), 3.4), squeeze=False, sharey=True)
+    cmap = plt.get_cmap("viridis")
+    for ax, m in zip(axes[0], modes, strict=True):
+        for p in result["modes"][m]["points"]:
+            rel = np.array([np.nan if r is None else r for r in p["jvp_vs_fd"]["relative_per_step"]])
+            ax.plot(t, rel, color=cmap(p["phi"]), lw=1)
+        for t0, _ in result["phases_s"].values():
+            ax.axvline(t0, color="k", lw=0.5, alpha=0.4)
+        ax.set(yscale="log", xlabel="t [s]", title=f"Mode {m}")
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel(r"$|S_{jvp} - S_{fd}| / |S_{fd}|$ per record")
+    _save(fig, path)

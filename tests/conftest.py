@@ -4,7 +4,6 @@ happens once per test session (compiles are what CPU test time is made of)."""
 from __future__ import annotations
 
 import atexit
-import dataclasses
 import os
 import shutil
 import tempfile
@@ -22,17 +21,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 import numpy as np
 import pytest
 
-from mjx_dlo.config import PROBE
+from mjx_dlo.config import SHORT_PROBE  # noqa: F401  (the tests import it from here)
 
 E_LO, E_HI = 1.0e4, 1.0e6
-
-# A 1.2 s probe with the same phases as the paper's, for MJX, whose JAX implementation runs
-# the full scene at ~30 env-steps/s on a 2-core CPU (an 8 s episode would take minutes).
-SHORT_PROBE = dataclasses.replace(
-    PROBE, duration=1.2, approach_height=0.01, t_descend=(0.0, 0.2), t_close=(0.2, 0.5),
-    t_lift=(0.5, 0.7), t_drag=(0.7, 1.2), drag=0.03,
-)
-
 
 @pytest.fixture(scope="session")
 def native():
