@@ -1,4 +1,4 @@
-# make test: the test suite on CPU, without the cases marked slow (make test-all runs them too).  make demo: a batch of episodes of each mode, summarised.
+# make test: the test suite on CPU, without the cases marked slow, on two pytest-xdist workers (one test file per worker) (make test-all runs them too).  make demo: a batch of episodes of each mode, summarised.
 # Both create .venv when it is missing and install the project into it with pip first.
 PYTHON ?= python3
 VENV := .venv
@@ -14,7 +14,7 @@ install: $(PY)
 	$(PY) -m pip install --quiet -e '.[test]'
 
 test: install
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
 
 test-all: install
 	$(PY) -m pytest -q

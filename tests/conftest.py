@@ -17,6 +17,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx_dlo_jax_cache_")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+# Likewise for whole C-engine episodes: `make test` runs two pytest-xdist workers, each with its
+# own session fixtures, and an 8 s episode costs ~10-25 s of CPU; the workers share them here.
+if "MJX_DLO_TEST_EPISODES" not in os.environ:
+    os.environ["MJX_DLO_TEST_EPISODES"] = tempfile.mkdtemp(prefix="mjx_dlo_test_episodes_")
+    atexit.register(shutil.rmtree, os.environ["MJX_DLO_TEST_EPISODES"], ignore_errors=True)
 
 import numpy as np
 import pytest
@@ -34,12 +39,21 @@ def native():
 
 @pytest.fixture(scope="session")
 def native_episodes(native):
-    """Full 8 s scripted episodes in C MuJoCo: {(mode, E): episode}."""
+    """Full 8 s scripted episodes in C MuJoCo: {(mode, E): episode}, kept in memory and in the
+    session's episode directory (shared by the xdist workers; each file written whole)."""
     cache = {}
 
     def get(mode: int, stiffness: float):
         if (mode, stiffness) not in cache:
-            cache[(mode, stiffness)] = native.run(mode, stiffness)
+            path = os.path.join(os.environ["MJX_DLO_TEST_EPISODES"], f"mode{mode}_{stiffness!r}.npz")
+            if os.path.exists(path):
+                with np.load(path) as f:
+                    cache[(mode, stiffness)] = {k: f[k] for k in f.files}
+            else:
+                cache[(mode, stiffness)] = native.run(mode, stiffness)
+                tmp = f"{path}.{os.getpid()}.tmp.npz"
+                np.savez(tmp, **cache[(mode, stiffness)])
+                os.replace(tmp, path)
         return cache[(mode, stiffness)]
 
     return get

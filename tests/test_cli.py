@@ -36,18 +36,20 @@ def _stderr_lines(proc) -> list[str]:
     (["--mode", "2", "--stiffness", "inf"], "outside"),
     (["--mode", "2", "--stiffness", "soft"], "not a number"),
 ])
-def test_bad_input_is_one_line_and_exit_2(tmp_path, args, problem):
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, problem, capsys):
+    # In process (a subprocess each costs a JAX + MuJoCo import); the process-level exit
+    # status and the absence of a traceback are checked by test_missing_output_directory.
     out = tmp_path / "ep.npz"
-    proc = run("simulate", *args, "--out", str(out))
-    assert proc.returncode == 2
-    lines = _stderr_lines(proc)
-    assert len(lines) == 1 and problem in lines[0] and "Traceback" not in proc.stderr
+    assert cli.main(["simulate", *args, "--out", str(out)]) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and problem in lines[0]
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_missing_output_directory(tmp_path):
     proc = run("simulate", "--mode", "2", "--stiffness", "1e5", "--out", str(tmp_path / "no" / "ep.npz"))
-    assert proc.returncode == 2 and "does not exist" in _stderr_lines(proc)[0]
+    assert proc.returncode == 2 and "does not exist" in _stderr_lines(proc)[0] and "Traceback" not in proc.stderr
+    assert len(_stderr_lines(proc)) == 1
     proc = run("export-scene", "--mode", "1", "--stiffness", "1e5", "--out", str(tmp_path / "no" / "s.xml"))
     assert proc.returncode == 2 and len(_stderr_lines(proc)) == 1
 
@@ -74,11 +76,10 @@ def test_unknown_command_and_bad_bench_args():
     assert cli.main(["bench", "--out", "/nonexistent/dir/bench.jsonl", "--envs", "1"]) == 2
 
 
-def test_simulate_writes_the_episode(tmp_path, native_episodes):
+def test_simulate_writes_the_episode(tmp_path, native_episodes, capsys):
     out = tmp_path / "ep.npz"
-    proc = run("simulate", "--mode", "3", "--stiffness", "1e6", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.splitlines()[-1])["phi"] == pytest.approx(1.0)
+    assert cli.main(["simulate", "--mode", "3", "--stiffness", "1e6", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["phi"] == pytest.approx(1.0)
     ep = np.load(out)
     assert ep["features"].shape == (81, 75) and ep["state"].shape == (81, 22) and ep["action"].shape == (81, 4)
     assert ep["time"].shape == (81,) and ep["time"][-1] == pytest.approx(8.0)
