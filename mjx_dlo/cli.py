@@ -1,4 +1,5 @@
-"""`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench, identifiability.
+"""`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench, identifiability, identify,
+robustness.
 
 Bad input gets one line on stderr and exit status 2, and leaves no output file behind.
 """
@@ -153,6 +154,42 @@ def parser() -> argparse.ArgumentParser:
     ident.add_argument("--h", type=_positive(float), default=0.02, help="central-difference step in phi")
     ident.add_argument("--probe", choices=("paper", "short"), default="paper",
                        help="paper: the 8 s probe; short: the 1.2 s test probe (config.SHORT_PROBE, for MJX on a CPU)")
+
+    from mjx_dlo.config import IDENTIFICATION
+
+    def observed(q, episode_file: bool):
+        q.add_argument("--data", help="dataset directory (generate's)")
+        if episode_file:
+            q.add_argument("--episode", help="instead: one episode file (simulate's .npz)")
+            q.add_argument("--mode", type=_mode, help="mode of an --episode file that does not say it")
+        q.add_argument("--episodes", type=_positive(int), help="only the first N episodes of --data")
+        q.add_argument("--seed", type=int, default=0, help="jax.random seed of the added noise and occlusion")
+        q.add_argument("--library", default=os.path.join(os.path.expanduser("~"), ".cache", "mjx_dlo", "identify"),
+                       help="directory of the simulated library (created; cached episodes are reused)")
+        q.add_argument("--grid-points", type=_at_least(4), default=IDENTIFICATION.grid_points,
+                       help="library stiffnesses, evenly in phi over [0, 1]")
+        q.add_argument("--impl", choices=("native", "auto", "jax", "warp"), default="native",
+                       help="library engine: native (C MuJoCo, one episode at a time) or MJX vmapped (auto: warp "
+                            "on a GPU); match the engine the observations came from")
+        q.add_argument("--probe", choices=("paper", "short"), default="paper",
+                       help="paper: the 8 s probe; short: the 1.2 s test probe (config.SHORT_PROBE)")
+
+    idf = sub.add_parser("identify", help="model-based estimate of phi by matching simulation, with 95 % intervals")
+    observed(idf, True)
+    idf.add_argument("--noise-mm", type=float, default=1.0,
+                     help="Gaussian node noise added to the observations and assumed by the interval [mm] "
+                          "(0: none added, sigma estimated from the residual)")
+    idf.add_argument("--missing", type=_at_least(0), default=0, help="occluded tracked nodes per episode (of 25)")
+    idf.add_argument("--out", help="output .json (per-episode estimates and the summary)")
+
+    rob = sub.add_parser("robustness", help="estimators under node noise and occluded nodes: table and figure")
+    observed(rob, False)
+    rob.add_argument("--noise-mm", type=_list(float), default=IDENTIFICATION.noise_mm,
+                     help="node noise levels [mm], e.g. 0,1,2,5")
+    rob.add_argument("--missing", type=_list(_at_least(0)), default=(0,),
+                     help="numbers of occluded nodes, e.g. 0,3")
+    rob.add_argument("--run", action="append", help="a train.py modes run whose 1D CNN to include (repeatable)")
+    rob.add_argument("--out", required=True, help="output directory (robustness.json, .md, mae_vs_noise.png)")
     return p
 
 
@@ -364,8 +401,20 @@ def identifiability(args) -> dict:
     return command(args)
 
 
+def identify(args) -> dict:
+    from mjx_dlo.identify import command
+
+    return command(args)
+
+
+def robustness(args) -> dict:
+    from mjx_dlo.identify import robustness_command
+
+    return robustness_command(args)
+
+
 COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench,
-            "identifiability": identifiability}
+            "identifiability": identifiability, "identify": identify, "robustness": robustness}
 
 def main(argv: list[str] | None = None) -> int:
     try:

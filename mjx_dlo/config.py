@@ -251,3 +251,31 @@ free ends; 3 quarter-point grasp, free ends."""
 FEATURES_DIM = 3 * len(CABLE.tracked_vertices)  # 75
 STATE_DIM = 22
 ACTION_DIM = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class Identification:
+    """Model-based identification of phi by matching simulation (`mjx_dlo.identify`)."""
+
+    grid_points: int = 21
+    """Library stiffnesses, evenly in phi over [0, 1] (a log grid of E): 21 points, a step
+    of 0.05 in phi, between which a cubic spline carries each trajectory coordinate."""
+    dense_points: int = 401
+    """The spline is evaluated at this many phis (a step of 0.0025) for the global search of
+    the residual's minimum, then refined by a bounded Brent search between dense points."""
+    phi_tol: float = 1.0e-7
+    """Absolute tolerance of the refinement and of the interval's end points in phi."""
+    chi2_1dof: float = 3.841458820694124
+    """95 % quantile of chi-square with 1 degree of freedom: the profile-likelihood interval
+    is {phi : SSE(phi) - SSE_min <= chi2_1dof sigma^2} (Wilks)."""
+    sigma_floor: float = 1.0e-5
+    """Smallest node noise [m] assumed when sigma is estimated from the residuals (noise 0):
+    10 um, two orders above the datasets' float32 storage error (~1e-8 m on 0.1 m)."""
+    max_nodes0_spread: float = 1.0e-4
+    """Largest spread [m] of the tracked nodes' t = 0 positions across episodes (and from the
+    library's) that the library, which assumes one start state, accepts."""
+    noise_mm: tuple[float, ...] = (0.0, 1.0, 2.0, 5.0)
+    """Node noise levels [mm] of the robustness table (issue 6 item 4)."""
+
+
+IDENTIFICATION = Identification()

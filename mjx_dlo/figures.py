@@ -170,3 +170,24 @@ def jvp_vs_fd(result: dict, path: str) -> None:
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].set_ylabel(r"$|S_{jvp} - S_{fd}| / |S_{fd}|$ per record")
     _save(fig, path)
+
+
+def mae_vs_noise(rows: list[dict], path: str) -> None:
+    """Robustness: MAE on phi against node noise, one line per estimator and number of
+    missing nodes (`identify.robustness`)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8))
+    lines: dict[tuple[str, int], list[tuple[float, float]]] = {}
+    for r in rows:
+        lines.setdefault((r["estimator"], r["missing"]), []).append((r["noise_mm"], r["mae_phi"]))
+    names = sorted({name for name, _ in lines})
+    styles = ["-", "--", ":", "-."]
+    missing = sorted({k for _, k in lines})
+    for (name, k), pts in sorted(lines.items()):
+        x, y = zip(*sorted(pts), strict=True)
+        ax.plot(x, y, marker="o", color=f"C{names.index(name)}", ls=styles[missing.index(k) % len(styles)],
+                label=f"{name}, {k} missing")
+    ax.set(yscale="log", xlabel="node noise sigma [mm]", ylabel=r"MAE on $\phi$",
+           title="Estimators under tracking noise and occlusion")
+    ax.legend(fontsize=7)
+    _save(fig, path)

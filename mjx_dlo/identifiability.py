@@ -250,7 +250,11 @@ class NativeEpisodes:
 
         if self.root is None:
             return run()["features"]
-        return cached(os.path.join(self.root, f"mode{mode}-phi{phi:+.6f}.npz"), run)["features"]
+        return cached(self.path(mode, phi), run)["features"]
+
+    def path(self, mode: int, phi: float) -> str:
+        """The cache file of one episode (features and its wall time wall_s)."""
+        return os.path.join(self.root, f"mode{mode}-phi{phi:+.6f}.npz")
 
     def sensitivity(self, mode: int, phi: float, h: float = DEFAULT_H) -> np.ndarray:
         """Central difference S (T, 75) [m per unit phi]."""
