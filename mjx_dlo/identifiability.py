@@ -227,11 +227,12 @@ class NativeEpisodes:
     """Scripted episodes in the C engine at a given phi, cached per (mode, phi) under `root`."""
 
     def __init__(self, root: str | None, cable: Cable = CABLE, scene: Scene = SCENE, panda: Panda = PANDA,
-                 probe: Probe = PROBE, log: Callable[[str], None] | None = None):
+                 probe: Probe = PROBE, log: Callable[[str], None] | None = None, sim=None):
         from mjx_dlo.native import NativeSimulator
 
         self.probe, self.log = probe, log
-        self.sim = NativeSimulator(cable, scene, panda, probe)
+        # A simulator of the same settings may be shared: each one compiles its controller.
+        self.sim = sim if sim is not None else NativeSimulator(cable, scene, panda, probe)
         self.root = None if root is None else os.path.join(root, f"native-{config_key(cable, scene, panda, probe)}")
         if self.root:
             os.makedirs(self.root, exist_ok=True)

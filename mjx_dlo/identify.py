@@ -168,6 +168,22 @@ def summary(estimates: list[dict]) -> dict:
     return out
 
 
+def library_bounds(library: Library, sigma: float) -> dict:
+    """The Cramer-Rao bound on phi at the library's interior grid points under node noise of
+    sigma [m], from `identifiability`'s central difference over the neighbouring grid points
+    (a step of the grid spacing) and from the spline's slope; their means over the grid."""
+    y = library.trajectories.reshape(len(library.phi), -1)
+    fd, spline = [], []
+    for i in range(1, len(library.phi) - 1):
+        h = 0.5 * (library.phi[i + 1] - library.phi[i - 1])
+        fd.append(ident.cramer_rao(ident.fisher_information(ident.central_difference(y[i + 1], y[i - 1], h)[None],
+                                                            sigma)))
+        spline.append(ident.cramer_rao(ident.fisher_information(library.slope(library.phi[i])[None], sigma)))
+    return {"sigma_m": sigma, "phi": library.phi[1:-1].tolist(), "crb_phi_fd": fd, "crb_phi_spline": spline,
+            "mean_crb_phi_fd": float(np.mean(fd)), "worst_crb_phi_fd": float(np.max(fd)),
+            "expected_mae_bound_fd": float(ident.expected_mae(float(np.mean(fd))))}
+
+
 # -- building the library ------------------------------------------------------------------
 def library_root(root: str, impl: str, probe: Probe) -> str:
     """Where the library's episodes of one engine and probe live (keyed by every setting)."""
@@ -186,7 +202,7 @@ def build_library(root: str, mode: int, points: int = IDENTIFICATION.grid_points
         raise InputError(f"--grid-points {points}: the cubic spline needs at least 4")
     t0 = time.perf_counter()
     if impl == "native":
-        engine = ident.NativeEpisodes(root, probe=probe, log=log)
+        engine = ident.NativeEpisodes(root, probe=probe, log=log, sim=native_simulator(probe))
         feats = [engine.features(mode, float(p)) for p in grid]
         wall = []
         for p in grid:
@@ -236,14 +252,25 @@ def _mjx_library(folder: str, impl: str, mode: int, grid: np.ndarray, probe: Pro
     return feats, wall
 
 
+_NATIVE: dict = {}
+
+
+def native_simulator(probe: Probe = PROBE):
+    """One C-engine simulator per probe for the process: its controller compiles once."""
+    if probe not in _NATIVE:
+        from mjx_dlo.native import NativeSimulator
+
+        _NATIVE[probe] = NativeSimulator(probe=probe)
+    return _NATIVE[probe]
+
+
 def start_nodes(mode: int, probe: Probe = PROBE) -> np.ndarray:
     """The tracked nodes at t = 0 of the library's episodes (25, 3) [m]: one C-engine reset
     (a settle step) at mid-range stiffness."""
     from mjx_dlo import probes
-    from mjx_dlo.native import NativeSimulator
 
     plan = probes.plan(mode, probe=probe)
-    _, ctl = NativeSimulator(probe=probe).reset(float(stiffness_from_phi(0.5)), plan["q0"], plan["tcp0"],
+    _, ctl = native_simulator(probe).reset(float(stiffness_from_phi(0.5)), plan["q0"], plan["tcp0"],
                                                  bool(plan["pinned"]))
     return np.asarray(ctl["rest"], np.float64)
 
@@ -399,12 +426,14 @@ def command(args) -> dict:
               "missing_nodes": args.missing, "probe": args.probe, "observations": obs.source, "start_state": start,
               "library": library.info | {"phi_grid": library.phi.tolist()},
               "config": dataclasses.asdict(IDENTIFICATION),
+              "bounds": library_bounds(library, args.noise_mm * 1e-3 if args.noise_mm > 0 else 1e-3),
               "summary": summary(estimates) | {"estimation_s": time.perf_counter() - t0,
                                                "library_build_s": library.info["episode_s"]},
               "episodes": estimates}
     if out:
         ident.write_json(out, result)
-    return {"out": out, "mode": obs.mode, "noise_mm": args.noise_mm, **result["summary"]}
+    return {"out": out, "mode": obs.mode, "noise_mm": args.noise_mm, **result["summary"],
+            "mean_crb_phi_fd": result["bounds"]["mean_crb_phi_fd"], "crb_sigma_m": result["bounds"]["sigma_m"]}
 
 
 # -- noise and occlusion -------------------------------------------------------------------

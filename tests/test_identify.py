@@ -123,7 +123,7 @@ def test_c_engine_recovers_a_held_out_stiffness_between_grid_points(tmp_path):
     lib = idf.build_library(str(tmp_path), 2, 6, "native", SHORT_PROBE)
     assert lib.info["episode_s"] > 0 and len(os.listdir(lib.info["folder"])) == 6
     truth = (0.33, 0.71)
-    held = ident.NativeEpisodes(None, probe=SHORT_PROBE)
+    held = ident.NativeEpisodes(None, probe=SHORT_PROBE, sim=idf.native_simulator(SHORT_PROBE))
     obs = idf.Observations(np.stack([held.features(2, p) for p in truth]), 2, np.array(truth), None, {})
     noise_free = idf.identify(lib, obs, 0.0)
     noisy = idf.identify(lib, obs, 1.0, seed=0)
