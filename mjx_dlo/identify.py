@@ -461,7 +461,8 @@ def robustness(library: Library, obs: Observations, noise_levels, missing_levels
                learned: dict[str, Callable[[np.ndarray], np.ndarray]] | None = None) -> dict:
     """MAE / RMSE on phi of the model-based estimator (and coverage) and of each learned one
     (name -> features (n, T, 75) -> phi (n,)) at every noise level [mm] x number of missing
-    nodes; the same noisy, occluded observations for all estimators of a cell."""
+    nodes; the same noisy, occluded observations for all estimators of a cell, and one noise
+    draw (scaled by the level) for every cell, so that cells differ only by what they vary."""
     import jax
 
     if obs.phi is None:
@@ -469,7 +470,7 @@ def robustness(library: Library, obs: Observations, noise_levels, missing_levels
     rows = []
     for k in missing_levels:
         for noise in noise_levels:
-            cell_seed = seed + 1000 * int(k)
+            cell_seed = seed  # common random numbers: one noise draw (scaled) and one occlusion per K
             est = identify(library, obs, noise, cell_seed, k)
             s = summary(est)
             rows.append({"estimator": "model-based", "noise_mm": noise, "missing": k, "mae_phi": s["mae_phi"],
@@ -498,9 +499,9 @@ def table_markdown(rows: list[dict]) -> str:
     lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         cov = "" if r["coverage"] is None else f"{r['coverage']:.2f}"
-        width = "" if r["mean_interval_width"] is None else f"{r['mean_interval_width']:.4f}"
-        lines.append(f"| {r['estimator']} | {r['missing']} | {r['noise_mm']:g} | {r['mae_phi']:.4f} | "
-                     f"{r['rmse_phi']:.4f} | {cov} | {width} | {r['s_per_estimate']:.3g} | {r['n']} |")
+        width = "" if r["mean_interval_width"] is None else f"{r['mean_interval_width']:.2g}"
+        lines.append(f"| {r['estimator']} | {r['missing']} | {r['noise_mm']:g} | {r['mae_phi']:.2g} | "
+                     f"{r['rmse_phi']:.2g} | {cov} | {width} | {r['s_per_estimate']:.3g} | {r['n']} |")
     return "\n".join(lines) + "\n"
 
 

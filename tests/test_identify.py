@@ -119,27 +119,27 @@ def test_occlusion_and_interpolation_along_the_cable():
 # -- the C engine on the short probe ---------------------------------------------------------
 def test_c_engine_recovers_a_held_out_stiffness_between_grid_points(tmp_path):
     """Library of 6 C-engine episodes (phi step 0.2) on the 1.2 s probe, mode 2; the held-out
-    episodes at phi 0.33 and 0.71 are simulated afresh, then a second build reads the cache."""
+    episode at phi 0.33 (between 0.2 and 0.4) is simulated afresh; a second build reads the
+    cache. One simulator for all (the controller's compile is most of this test's time)."""
     lib = idf.build_library(str(tmp_path), 2, 6, "native", SHORT_PROBE)
-    assert lib.info["episode_s"] > 0 and len(os.listdir(lib.info["folder"])) == 6
-    truth = (0.33, 0.71)
+    files = sorted(os.listdir(lib.info["folder"]))
+    assert lib.info["episode_s"] > 0 and len(files) == 6
+    truth = 0.33
     held = ident.NativeEpisodes(None, probe=SHORT_PROBE, sim=idf.native_simulator(SHORT_PROBE))
-    obs = idf.Observations(np.stack([held.features(2, p) for p in truth]), 2, np.array(truth), None, {})
-    noise_free = idf.identify(lib, obs, 0.0)
-    noisy = idf.identify(lib, obs, 1.0, seed=0)
-    errors = [e["phi_hat"] - p for e, p in zip(noise_free, truth, strict=True)]
-    print(json.dumps({"noise_free_error": errors, "noisy_error": [e["phi_hat"] - p for e, p in
-                                                                    zip(noisy, truth, strict=True)],
-                      "noisy_interval": [e["interval"] for e in noisy], "crb": [e["crb_phi"] for e in noisy]}))
-    # Measured: |error| 0.0011 and 0.0007 noise-free (the spline's interpolation error over
-    # a 0.2 step); with 1 mm noise 0.011, 0.010 (CRB 0.013, 0.008 on this short probe).
-    assert max(abs(e) for e in errors) < 0.01
-    for e, p in zip(noisy, truth, strict=True):
-        assert abs(e["phi_hat"] - p) < 4 * e["crb_phi"] + 0.01
-    t0 = os.stat(os.path.join(lib.info["folder"], os.listdir(lib.info["folder"])[0])).st_mtime_ns
+    obs = idf.Observations(held.features(2, truth)[None], 2, np.array([truth]), None, {})
+    (clean,), (noisy,) = idf.identify(lib, obs, 0.0), idf.identify(lib, obs, 1.0, seed=0)
+    print(json.dumps({"noise_free_error": clean["phi_hat"] - truth, "noisy_error": noisy["phi_hat"] - truth,
+                      "noisy_interval": noisy["interval"], "crb": noisy["crb_phi"]}))
+    # Measured: -0.0016 noise-free (the spline's interpolation error over a 0.2 step on this
+    # short probe; -0.0024 at phi 0.71), +0.0016 with 1 mm noise (interval [0.278, 0.381],
+    # CRB 0.027: the 1.2 s probe's 3 cm drag says far less than the paper's 15 cm).
+    assert abs(clean["phi_hat"] - truth) < 0.006
+    assert abs(noisy["phi_hat"] - truth) < 4 * noisy["crb_phi"] + 0.006
+    assert noisy["interval"][0] <= truth <= noisy["interval"][1]
+    stamps = [os.stat(os.path.join(lib.info["folder"], f)).st_mtime_ns for f in files]
     again = idf.build_library(str(tmp_path), 2, 6, "native", SHORT_PROBE)
     np.testing.assert_array_equal(again.trajectories, lib.trajectories)
-    assert os.stat(os.path.join(lib.info["folder"], os.listdir(lib.info["folder"])[0])).st_mtime_ns == t0
+    assert [os.stat(os.path.join(lib.info["folder"], f)).st_mtime_ns for f in files] == stamps
 
 
 # -- the commands on a synthetic dataset -------------------------------------------------------
