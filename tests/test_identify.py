@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from conftest import SHORT_PROBE, synthetic_rollout
 
-from mjx_dlo import cli, data
+from mjx_dlo import cli, data, probes
 from mjx_dlo import identifiability as ident
 from mjx_dlo import identify as idf
-from mjx_dlo.config import IDENTIFICATION, PROBE, stiffness_from_phi
+from mjx_dlo.config import CABLE, IDENTIFICATION, PROBE, stiffness_from_phi
+from mjx_dlo.errors import DataError
 
 CHI = math.sqrt(IDENTIFICATION.chi2_1dof)
 
@@ -116,17 +117,34 @@ def test_occlusion_and_interpolation_along_the_cable():
     np.testing.assert_allclose(filled[:, 24], nodes[:, 23])
 
 
+def test_episodes_from_another_start_state_are_refused():
+    n0 = np.zeros((3, 25, 3))
+    assert idf.check_start(n0, n0[0])["nodes0_spread_m"] == 0.0
+    moved = n0.copy()
+    moved[1, 4, 0] = 1e-3  # one node of one episode starts 1 mm away
+    with pytest.raises(DataError, match="start states differ"):
+        idf.check_start(moved, n0[0])
+    with pytest.raises(DataError, match="start states differ"):
+        idf.check_start(n0, n0[0] + 5e-4)
+    assert idf.check_start(None, None) == {"nodes0_known": False}
+
+
 # -- the C engine on the short probe ---------------------------------------------------------
+@pytest.mark.slow
 def test_c_engine_recovers_a_held_out_stiffness_between_grid_points(tmp_path):
     """Library of 6 C-engine episodes (phi step 0.2) on the 1.2 s probe, mode 2; the held-out
     episode at phi 0.33 (between 0.2 and 0.4) is simulated afresh; a second build reads the
-    cache. One simulator for all (the controller's compile is most of this test's time)."""
+    cache. One simulator for all. Slow: 94-117 s measured on 2 shared cores (7 short episodes
+    of 8-12 s each under load, plus the controller's compile)."""
     lib = idf.build_library(str(tmp_path), 2, 6, "native", SHORT_PROBE)
     files = sorted(os.listdir(lib.info["folder"]))
     assert lib.info["episode_s"] > 0 and len(files) == 6
     truth = 0.33
-    held = ident.NativeEpisodes(None, probe=SHORT_PROBE, sim=idf.native_simulator(SHORT_PROBE))
-    obs = idf.Observations(held.features(2, truth)[None], 2, np.array([truth]), None, {})
+    held = idf.native_simulator(SHORT_PROBE).run(2, float(stiffness_from_phi(truth)))
+    obs = idf.Observations(np.asarray(held["features"], np.float64)[None], 2, np.array([truth]),
+                           np.asarray(held["nodes0"])[None], {})
+    start = idf.check_start(obs.nodes0, idf.start_nodes(2, SHORT_PROBE))
+    assert start["nodes0_vs_library_m"] < 1e-6  # one start state, whatever the stiffness
     (clean,), (noisy,) = idf.identify(lib, obs, 0.0), idf.identify(lib, obs, 1.0, seed=0)
     print(json.dumps({"noise_free_error": clean["phi_hat"] - truth, "noisy_error": noisy["phi_hat"] - truth,
                       "noisy_interval": noisy["interval"], "crb": noisy["crb_phi"]}))
@@ -149,7 +167,9 @@ def planted(tmp_path_factory):
     library's, and its library planted in the C engine's cache files: the commands run end
     to end without physics."""
     root = tmp_path_factory.mktemp("identify")
-    start = idf.start_nodes(2)
+    # The cable's rest vertices stand in for the C engine's settled start (`start_nodes`,
+    # checked against a real episode in the slow C-engine test): no controller compile here.
+    start = np.stack([probes.rest_vertex(v) for v in CABLE.tracked_vertices])
     rollout = synthetic_rollout(2)
 
     def run(stiffness):
@@ -167,7 +187,9 @@ def planted(tmp_path_factory):
     for p, f in zip(grid, feats, strict=True):
         ident.save_npz(os.path.join(folder, f"mode2-phi{p:+.6f}.npz"), features=f.astype(np.float64),
                        wall_s=np.float64(1.0))
-    return {"data": dataset, "library": str(library), "root": root}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(idf, "start_nodes", lambda mode, probe=PROBE: start)
+        yield {"data": dataset, "library": str(library), "root": root}
 
 
 def test_identify_command_writes_estimates_and_summary(planted, capsys):
