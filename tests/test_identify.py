@@ -160,6 +160,11 @@ def test_c_engine_recovers_a_held_out_stiffness_between_grid_points(tmp_path):
     assert [os.stat(os.path.join(lib.info["folder"], f)).st_mtime_ns for f in files] == stamps
 
 
+def _episode(path, features, phi: float = 0.5, **extra):
+    np.savez(path, features=features, mode=np.int32(2), phi=np.float64(phi), **extra)
+    return str(path)
+
+
 # -- the commands on a synthetic dataset -------------------------------------------------------
 @pytest.fixture(scope="module")
 def planted(tmp_path_factory):
@@ -240,10 +245,40 @@ def test_robustness_includes_learned_estimators_on_the_same_observations(planted
     assert not np.allclose(seen[0], obs.features, atol=1e-4)
 
 
+def test_robustness_command_with_a_trained_cnn_run(planted, tmp_path):
+    """A 2-epoch 1D CNN on the synthetic dataset (its accuracy is beside the point: the run is
+    loaded, given the same noisy, interpolated observations, and tabled)."""
+    from mjx_dlo import supervised
+
+    run = str(planted["root"] / "cnn")
+    supervised.train_run(planted["data"], run, supervised.TrainConfig(epochs=2, patience=2, batch_size=4, chunk=2),
+                         quiet=True, figures=False)
+    out = tmp_path / "robust"
+    assert cli.main(["robustness", "--data", planted["data"], "--library", planted["library"], "--grid-points", "11",
+                     "--noise-mm", "1", "--missing", "0,3", "--run", run, "--out", str(out)]) == 0
+    rows = json.loads((out / "robustness.json").read_text())["rows"]
+    assert [(r["estimator"].split(" (")[0], r["missing"]) for r in rows] == [
+        ("model-based", 0), ("1D CNN", 0), ("model-based", 3), ("1D CNN", 3)]
+    assert all(math.isfinite(r["mae_phi"]) and r["n"] == 12 for r in rows)
+    assert rows[3]["missing_nodes"].startswith("filled by linear interpolation")
+
+
+def test_identify_an_episode_file(planted, tmp_path, capsys):
+    """`--episode`: one file as `simulate` writes it (here synthetic features, mode and phi)."""
+    phi = 0.4321
+    ep = synthetic_rollout(2)(stiffness_from_phi(np.array([phi])))
+    path = _episode(tmp_path / "ep.npz", ep["features"][0], phi=phi, nodes0=np.zeros((25, 3)))
+    argv = ["identify", "--episode", path, "--library", planted["library"], "--grid-points", "11", "--noise-mm", "0"]
+    assert cli.main(argv) == 2  # its start state (zeros) is not the library's
+    assert "start states differ" in capsys.readouterr().err
+    np.savez(path, features=ep["features"][0], mode=np.int32(2), phi=np.float64(phi))  # no nodes0: not checked
+    assert cli.main([*argv, "--out", str(tmp_path / "one.json")]) == 0
+    (e,) = json.loads((tmp_path / "one.json").read_text())["episodes"]
+    assert abs(e["phi_hat"] - phi) < 1e-3 and e["phi_true"] == pytest.approx(phi)
+
+
 # -- bad input -------------------------------------------------------------------------------
-def _episode(path, features, **extra):
-    np.savez(path, features=features, mode=np.int32(2), phi=np.float64(0.5), **extra)
-    return str(path)
+
 
 
 @pytest.mark.parametrize("case, problem", [
