@@ -134,7 +134,7 @@ def test_episodes_from_another_start_state_are_refused():
 def test_c_engine_recovers_a_held_out_stiffness_between_grid_points(tmp_path):
     """Library of 6 C-engine episodes (phi step 0.2) on the 1.2 s probe, mode 2; the held-out
     episode at phi 0.33 (between 0.2 and 0.4) is simulated afresh; a second build reads the
-    cache. One simulator for all. Slow: 94-117 s measured on 2 shared cores (7 short episodes
+    cache. One simulator for all. Slow: 71-117 s measured on 2 shared cores (7 short episodes
     of 8-12 s each under load, plus the controller's compile)."""
     lib = idf.build_library(str(tmp_path), 2, 6, "native", SHORT_PROBE)
     files = sorted(os.listdir(lib.info["folder"]))
