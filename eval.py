@@ -8,6 +8,13 @@ RUN is a `train.py --task modes` run (or a compare-modes run: each mode's estima
 own data). Prints and writes MAE / RMSE on phi; by default on the test split of the data the
 run was trained on, or on all of another dataset given with --data. `--per-episode` adds
 phi and E [Pa], true and estimated, for every episode (printed, and a CSV beside the JSON).
+`python eval.py RUN --report [--also RUN2 ...] [--out-dir DIR] [--no-frames]` writes report.md
+and report.html (our numbers beside the paper's, Fig. 2, Fig. 3, frame strips, environment and
+wall time per stage) for a modes, compare-modes, active or preset run, and prints its tables.
+
+`python eval.py RUN --tracks FILE [--mode M] [--noise-mm S] [--bootstrap B]` estimates E of a
+real cable from recorded node tracks (schema: mjx_dlo/tracks.py and the README).
+
 Bad input gets one line on stderr and exit status 2.
 """
 
@@ -31,12 +38,47 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--per-episode", action="store_true", help="phi and E per episode")
     p.add_argument("--out", help="JSON to write (default RUN/eval.json)")
     p.add_argument("--episodes", type=_positive(int), default=100, help="active runs: fresh episodes per policy")
-    p.add_argument("--seed", type=int, default=12345, help="active runs: seed of the evaluation episodes")
+    p.add_argument("--seed", type=int, default=12345, help="active runs: seed of the evaluation episodes; --tracks: of the noise replicas")
     p.add_argument("--impl", choices=("auto", "jax", "warp"), default="auto", help="active runs: physics")
     p.add_argument("--video", type=_positive(int), metavar="K",
                    help="active runs: render the first K deterministic episodes (replayed in MuJoCo's C engine) "
                         "to RUN/videos/*.mp4; needs OpenGL (MUJOCO_GL=egl) and imageio[ffmpeg]")
+    p.add_argument("--report", action="store_true", help="write RUN/report.md and report.html and print its tables")
+    p.add_argument("--also", action="append", default=[], metavar="RUN2",
+                   help="--report: another run to include (e.g. an active run beside a modes run); repeatable")
+    p.add_argument("--out-dir", help="--report: where to write it (default RUN)")
+    p.add_argument("--no-frames", action="store_true", help="--report: skip the rendered frame strips")
+    p.add_argument("--tracks", metavar="FILE", help="recorded node tracks (.npz or .csv): print E with an uncertainty")
+    p.add_argument("--mode", type=int, choices=(1, 2, 3), help="--tracks: the mode the recording probed with")
+    p.add_argument("--noise-mm", type=float, help="--tracks: tracking noise std [mm] (default: estimated)")
+    p.add_argument("--bootstrap", type=_positive(int), default=64, help="--tracks: noise replicas")
     return p
+
+
+def _report(args) -> int:
+    from mjx_dlo import report
+
+    result = report.report([args.run, *args.also], args.out_dir, frames=not args.no_frames)
+    print(report.tables(result["markdown"]), end="")
+    for path in result["paths"]:
+        if path.endswith((".md", ".html")):
+            print(path)
+    return 0
+
+
+def _tracks(args) -> int:
+    from mjx_dlo import tracks
+
+    if args.noise_mm is not None and not (args.noise_mm >= 0 and args.noise_mm < float("inf")):
+        raise UsageError(f"--noise-mm {args.noise_mm} must be a non-negative number")
+    noise = None if args.noise_mm is None else args.noise_mm * 1e-3
+    result = tracks.estimate(args.run, args.tracks, args.mode, noise, args.bootstrap, args.seed)
+    print(tracks.describe(result))
+    if args.out:
+        from mjx_dlo.data import _atomic_json
+
+        _atomic_json(args.out, result)
+    return 0
 
 
 def evaluate_modes_run(run: str, data_dir: str | None, split: str | None, per_episode: bool) -> dict:
@@ -105,6 +147,16 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
         if not os.path.isdir(args.run):
             raise UsageError(f"{args.run} is not a run directory")
+        if args.report and args.tracks:
+            raise UsageError("--report and --tracks are separate commands")
+        if not args.report and (args.also or args.out_dir or args.no_frames):
+            raise UsageError("--also, --out-dir and --no-frames apply to --report")
+        if args.report:
+            return _report(args)
+        if args.tracks:
+            if args.out and not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+                raise UsageError(f"output directory of {args.out} does not exist")
+            return _tracks(args)
         spec_path = os.path.join(args.run, "run.json")
         task = None
         if os.path.exists(spec_path):

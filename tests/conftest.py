@@ -117,3 +117,28 @@ def synthetic_data(tmp_path_factory):
         data.generate(dirs[mode], data.Generation(mode=mode, impl="jax"), 60, envs=32, quiet=True,
                       rollout=synthetic_rollout(mode))
     return dirs
+
+
+# -- a smooth synthetic cable (tests/fields.py): tracks at any rate and node count ----------
+FIELD_CONFIG = dict(epochs=4, patience=4, batch_size=8, lr=3e-3, chunk=4)
+"""Four epochs: ~50 s on a contended 2-core CPU (XLA:CPU loop bodies are slow), enough for an
+estimator whose output moves with phi (test MAE ~0.04)."""
+
+
+@pytest.fixture(scope="session")
+def field_run(tmp_path_factory):
+    """A compare-modes run (one tiny 1D CNN, Mode 2) on the smooth synthetic cable, 60
+    episodes: what the report and the tracks tests point at."""
+    from fields import rollout
+
+    from mjx_dlo import compare, data, supervised
+
+    root = tmp_path_factory.mktemp("field")
+    (root / "data").mkdir()
+    for mode in (2,):
+        data.generate(str(root / "data" / f"mode{mode}"), data.Generation(mode=mode, impl="jax"), 60, envs=60,
+                      quiet=True, rollout=rollout(mode))
+    out = str(root / "cmp")
+    compare.compare_modes(out, 60, supervised.TrainConfig(**FIELD_CONFIG), impl="jax", data_root=str(root / "data"),
+                          quiet=True, modes=(2,))
+    return out
