@@ -112,15 +112,17 @@ def test_csv_and_npz_read_the_same(tmp_path):
 def test_e_from_tracks_agrees_across_rates_node_counts_and_noise(field_run, tmp_path, capsys):
     run = field_run
     results = {}
-    for rate, n, noise in ((10.0, 25, 0.0), (30.0, 12, 0.3), (7.0, 60, 0.3)):
-        path = _write(tmp_path, *_tracks(rate, n, noise), f"r{rate:g}-n{n}.csv" if n == 12 else f"r{rate:g}-n{n}.npz")
-        out = str(tmp_path / f"r{rate:g}-n{n}.json")
+    cases = ((10.0, 25, 0.0), (30.0, 12, 0.0), (7.0, 60, 0.0), (30.0, 12, 0.3), (7.0, 60, 0.3))
+    for rate, n, noise in cases:
+        name = f"r{rate:g}-n{n}-s{noise:g}"
+        path = _write(tmp_path, *_tracks(rate, n, noise), f"{name}.csv" if n == 12 else f"{name}.npz")
+        out = str(tmp_path / f"{name}.json")
         assert eval_cli.main([run, "--tracks", path, "--bootstrap", "16", "--seed", "1", "--out", out]) == 0
         line = capsys.readouterr().out.strip().splitlines()[-1]
         assert line.startswith("E = ") and "68% interval" in line and "Mode 2" in line
         with open(out) as f:
-            results[(rate, n)] = json.load(f)
-    ref = results[(10.0, 25)]
+            results[(rate, n, noise)] = json.load(f)
+    ref = results[(10.0, 25, 0.0)]
     # The model's own sampling through the tracks path = the estimator on the dataset layout.
     from mjx_dlo import supervised
 
@@ -129,9 +131,14 @@ def test_e_from_tracks_agrees_across_rates_node_counts_and_noise(field_run, tmp_
                                       _reference()[None].astype(np.float32))[0])
     assert ref["phi"] == pytest.approx(direct, abs=1e-4)
     for key, r in results.items():
-        assert abs(r["phi"] - ref["phi"]) < 0.02, (key, r["phi"], ref["phi"])
+        # Clean tracks at other rates and node counts: the same phi (measured: within 1e-3).
+        # Noisy ones: within twice the noise part of the interval the command states (the
+        # 4-epoch estimator is noise-sensitive: measured std 0.08-0.09 at 0.3 mm).
+        tol = 0.005 if key[2] == 0 else 2 * r["phi_std_noise"]
+        assert abs(r["phi"] - ref["phi"]) < tol, (key, r["phi"], ref["phi"], tol)
         lo, hi = r["stiffness_interval_pa"]
         assert lo < r["stiffness_pa"] < hi and r["phi_std"] >= r["phi_rmse_model"] > 0
-    assert results[(30.0, 12)]["noise_m"] == pytest.approx(3e-4, rel=0.3)
+        if key[2]:
+            assert r["noise_m"] == pytest.approx(key[2] * 1e-3, rel=0.3) and r["phi_std_noise"] > 0
     # A compare-modes run with one estimator needs no --mode; another mode is refused in one line.
     _fails(capsys, [run, "--tracks", _write(tmp_path, *_tracks(10.0, 25)), "--mode", "3"], "no Mode 3 estimator")
