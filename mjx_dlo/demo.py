@@ -1,5 +1,12 @@
-"""`make demo`: a batch of scripted episodes of each probing mode, in MuJoCo's C engine on
-the CPU (`--impl jax` for MJX), and a summary of what they show."""
+"""`make demo`: the paper's Sec. III-A pipeline at a tiny scale on a CPU, then its report.
+
+A few scripted episodes per probing mode in MuJoCo's C engine (the physics, not a stand-in),
+one 1D CNN per mode trained for a few epochs (`train.py --task compare-modes`), and
+`eval.py RUN --report`, whose tables are printed. Active perception (Sec. III-B) is not run:
+its training step needs MJX, which on a CPU steps ~30 physics steps/s (an episode is 8,000);
+the README shows the full-scale GPU commands. A run directory already there is continued.
+`--physics` instead prints the earlier summary of a batch of episodes per mode (displacements,
+grasp slip, pinned end, distance between stiffnesses)."""
 
 from __future__ import annotations
 
@@ -12,11 +19,39 @@ from mjx_dlo import metrics, probes
 from mjx_dlo.config import MODES, phi_from_stiffness
 
 
+def pipeline(out: str, episodes: int, epochs: int, frames: bool) -> int:
+    """Tiny compare-modes run in `out` (C engine, CPU), then its report; prints the tables."""
+    import os
+
+    from mjx_dlo import compare, report, supervised
+
+    t0 = time.perf_counter()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    config = supervised.TrainConfig(epochs=epochs, patience=epochs, batch_size=4, lr=3e-3, chunk=epochs)
+    compare.compare_modes(out, episodes, config, impl="native", quiet=False)
+    result = report.report([out], frames=frames)
+    print(report.tables(result["markdown"]), end="")
+    for path in result["paths"]:
+        if path.endswith((".md", ".html")):
+            print(path)
+    print(f"demo: {episodes} episodes per mode, {epochs} epochs, {time.perf_counter() - t0:.0f} s wall")
+    return 0
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m mjx_dlo.demo", description=__doc__)
-    p.add_argument("--stiffness", default="1e4,1e5,1e6", help="comma-separated E [Pa]")
-    p.add_argument("--impl", choices=("native", "jax", "warp", "auto"), default="native")
+    p.add_argument("--out", default="runs/demo", help="run directory (continued when it exists)")
+    p.add_argument("--episodes", type=int, default=16, help="scripted episodes per mode (80/10/10 split)")
+    p.add_argument("--epochs", type=int, default=6, help="1D CNN epochs")
+    p.add_argument("--no-frames", action="store_true", help="skip the report's rendered frame strips")
+    p.add_argument("--physics", action="store_true", help="instead: a batch of episodes per mode, summarised")
+    p.add_argument("--stiffness", default="1e4,1e5,1e6", help="--physics: comma-separated E [Pa]")
+    p.add_argument("--impl", choices=("native", "jax", "warp", "auto"), default="native", help="--physics: engine")
     args = p.parse_args(argv)
+    if not args.physics:
+        if args.episodes < 10 or args.epochs < 1:
+            p.error("--episodes must be at least 10 (the 80/10/10 split needs a test episode) and --epochs >= 1")
+        raise SystemExit(pipeline(args.out, args.episodes, args.epochs, not args.no_frames))
     stiffness = [float(s) for s in args.stiffness.split(",")]
     if args.impl == "native":
         from mjx_dlo.native import NativeSimulator

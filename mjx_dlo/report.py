@@ -361,7 +361,7 @@ def build(report: dict, out_dir: str, frames: bool = True) -> dict[str, str]:
         md += active_table(act)
         md += ["### Fig. 3: estimator error during joint training", ""]
         if act["history"]:
-            from mjx_dlo.active import PAPER, moving_average  # noqa: F401  (PAPER: Fig. 3's reference line)
+            from mjx_dlo.active import PAPER  # Fig. 3's reference line
             from mjx_dlo.figures import training_curves
 
             met = act["metrics"]
@@ -451,7 +451,7 @@ def report(runs: list[str], out_dir: str | None = None, frames: bool = True) -> 
 
 def tables(markdown: str) -> str:
     """The report's tables (and their headings), for the terminal."""
-    keep, out = False, []
+    keep, out, heading = False, [], ""
     for line in markdown.splitlines():
         if line.startswith("#"):
             heading = line

@@ -148,7 +148,7 @@ def along_cable(points: np.ndarray, nodes: int = NODES) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[0], axis=0), axis=-1))])
     if np.any(np.diff(s) <= 0):
         raise TrackError("two consecutive tracked points coincide at t = 0")
-    return np.moveaxis(CubicSpline(s / s[-1], points, axis=1)(np.linspace(0.0, 1.0, nodes)), 0, 0)
+    return CubicSpline(s / s[-1], points, axis=1)(np.linspace(0.0, 1.0, nodes))
 
 
 def in_time(t: np.ndarray, nodes: np.ndarray) -> np.ndarray:

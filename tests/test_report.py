@@ -63,6 +63,17 @@ def test_report_without_opengl_says_so(gpu_runs, monkeypatch):
     assert "No mode comparison in these runs." in md and "![Fig. 3](fig3.png)" in md
 
 
+def test_a_preset_layout_reads_both_stages(gpu_runs, tmp_path):
+    preset = tmp_path / "paper"
+    preset.mkdir()
+    for part, name in zip(gpu_runs, ("modes", "active"), strict=True):
+        os.rename(part, preset / name)
+    assert report.kind_of(str(preset)) == "preset"
+    md = report.report([str(preset)], frames=False)["markdown"]
+    assert "| Mode 2 | 0.0011 | 0.0013 | 0.0049 |" in md and "| mjx_dlo, deterministic policy | 20,480 | 0.0179 |" in md
+    assert (preset / "report.html").exists()
+
+
 def test_unknown_directories_and_bad_options_exit_2(tmp_path, capsys):
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("x")

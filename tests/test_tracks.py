@@ -101,6 +101,14 @@ def test_bad_tracks_get_one_line_and_exit_2(tmp_path, capsys):
     _fails(capsys, [run, "--tracks", str(tmp_path / "none.npz")], "is not a file")
 
 
+def test_runs_without_a_scripted_mode_estimator_are_refused(tmp_path, capsys):
+    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "results")
+    path = _write(tmp_path, *_tracks(10.0, 25))
+    _fails(capsys, [os.path.join(root, "active_h200_2026-12-13"), "--tracks", path], "is an active run")
+    _fails(capsys, [os.path.join(root, "modes_h100_2026-12-13"), "--tracks", path], "holds no trained estimator")
+    _fails(capsys, [str(tmp_path), "--tracks", path], "is not a modes, compare-modes")
+
+
 def test_csv_and_npz_read_the_same(tmp_path):
     t, p = _tracks(12.0, 9)
     a, b = tracks.load(_write(tmp_path, t, p, "a.npz")), tracks.load(_write(tmp_path, t, p, "a.csv"))
