@@ -41,7 +41,7 @@ def pipeline(out: str, episodes: int, epochs: int, frames: bool) -> int:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m mjx_dlo.demo", description=__doc__)
     p.add_argument("--out", default="runs/demo", help="run directory (continued when it exists)")
-    p.add_argument("--episodes", type=int, default=16, help="scripted episodes per mode (80/10/10 split)")
+    p.add_argument("--episodes", type=int, default=10, help="scripted episodes per mode (80/10/10 split: 8 / 1 / 1)")
     p.add_argument("--epochs", type=int, default=6, help="1D CNN epochs")
     p.add_argument("--no-frames", action="store_true", help="skip the report's rendered frame strips")
     p.add_argument("--physics", action="store_true", help="instead: a batch of episodes per mode, summarised")

@@ -145,7 +145,7 @@ def _active_section(run: str) -> dict:
 def collect(run: str) -> dict:
     """Everything the report says about one run, read and checked (nothing written)."""
     kind = kind_of(run)
-    out = {"run": os.path.abspath(run), "kind": kind, "modes": None, "active": None, "stages": None}
+    out = {"run": os.path.normpath(run), "kind": kind, "modes": None, "active": None, "stages": None}
     if kind in ("modes", "compare-modes"):
         out["modes"] = _modes_section(run, single=kind == "modes")
     elif kind == "active":
