@@ -1,6 +1,7 @@
 """The notebooks in notebooks/ run headless (nbclient, one kernel each) on tiny data, so that
-none goes stale: the simulator tour and the identifiability study on the 1.2 s short probe,
-the mode comparison and active training on the committed GPU results (benchmarks/results).
+none goes stale: the simulator tour and the identifiability study on the 1.2 s short probe
+(marked slow), the mode comparison and active training on the committed GPU results
+(benchmarks/results).
 Outputs are never written back (the notebooks are committed without them)."""
 
 from __future__ import annotations
@@ -22,7 +23,13 @@ def test_there_are_four_notebooks_without_outputs():
         assert all(not c.get("outputs") and not c.get("execution_count") for c in nb.cells if c.cell_type == "code")
 
 
-@pytest.mark.parametrize("name", NOTEBOOKS)
+PHYSICS = {"01_simulator_tour.ipynb", "04_identifiability.ipynb"}
+"""These two simulate in MuJoCo's C engine (short probe): measured 98 s and 49 s on 2 contended
+cores, mostly the C engine's jitted rod forces compiling in a fresh kernel, so they are slow
+(make test-all); the other two read the committed GPU results (measured 9 s and 28 s)."""
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in PHYSICS else n for n in NOTEBOOKS])
 def test_notebook_runs_headless(name, monkeypatch):
     import nbformat
     from nbclient import NotebookClient
