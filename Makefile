@@ -1,4 +1,4 @@
-# make test: the test suite on CPU, without the cases marked slow, on two pytest-xdist workers (one test file per worker) (make test-all runs them too).  make demo: a batch of episodes of each mode, summarised.
+# make test: the test suite on CPU, without the cases marked slow, on two pytest-xdist workers (one test file per worker) (make test-all runs them too).  make demo: the mode comparison at a tiny scale on the CPU (C engine) and its report (mjx_dlo/demo.py).
 # Both create .venv when it is missing and install the project into it with pip first.
 PYTHON ?= python3
 VENV := .venv
