@@ -28,7 +28,9 @@ def pipeline(out: str, episodes: int, epochs: int, frames: bool) -> int:
     t0 = time.perf_counter()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     config = supervised.TrainConfig(epochs=epochs, patience=epochs, batch_size=4, lr=3e-3, chunk=epochs)
-    compare.compare_modes(out, episodes, config, impl="native", quiet=False)
+    # Shards of 5: generation simulates a whole shard (`envs` episodes) at a time, even past
+    # `episodes`, and a stopped demo continues from its last shard.
+    compare.compare_modes(out, episodes, config, impl="native", envs=5, quiet=False)
     result = report.report([out], frames=frames)
     print(report.tables(result["markdown"]), end="")
     for path in result["paths"]:
