@@ -30,6 +30,7 @@ def test_mjx_matches_c_mujoco(mjx_short, short_plan):
     assert metrics.trajectory_distance(out["features"][0], out["features"][1])[1] > 2e-3
 
 
+@pytest.mark.slow  # ~30 s more of MJX on the CPU, on the worker that compiles it: in make test-all
 def test_mjx_repeat_is_identical(mjx_short, short_plan):
     """The same compiled step on the same inputs gives the same bits. Repeated over the first
     quarter of the probe (the descent onto the cable, 49 rod-table contacts throughout),
