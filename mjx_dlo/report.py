@@ -23,13 +23,17 @@ import time
 
 import numpy as np
 
-from mjx_dlo.config import MODES
+from mjx_dlo.config import MODES, PROBE, SCENE, Probe
 from mjx_dlo.errors import InputError
 from mjx_dlo.figures import PAPER_MAE
 from mjx_dlo.preset import PAPER_ACTIVE
 
-FRAME_TIMES_S = (0.0, 1.5, 2.2, 2.6, 4.3, 6.0, 8.0)
-"""Frame strip: start, end of descent, gripper closed, lifted, mid-drag, drag end, end."""
+def frame_times(probe: Probe = PROBE) -> tuple[float, ...]:
+    """Frame strip [s]: start, end of descent, gripper closed, lifted, mid-drag, drag end, end."""
+    return (0.0, probe.t_descend[1], probe.t_close[1], probe.t_lift[1], sum(probe.t_drag) / 2,
+            probe.t_drag[1], probe.duration)
+
+
 FRAME_STIFFNESS = 1e5
 
 
@@ -211,7 +215,7 @@ def frame_strip(mode: int, path: str, stiffness: float = FRAME_STIFFNESS, size=(
     from mjx_dlo.figures import _pyplot, _save
 
     frames = render.frames(mode, stiffness, size=size)
-    pick = [min(int(round(t * 10)), len(frames) - 1) for t in FRAME_TIMES_S]
+    pick = [min(int(round(t * SCENE.control_hz)), len(frames) - 1) for t in frame_times()]
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(pick), figsize=(2.0 * len(pick), 1.8))
     for ax, k in zip(axes, pick, strict=True):

@@ -142,3 +142,16 @@ def field_run(tmp_path_factory):
     compare.compare_modes(out, 60, supervised.TrainConfig(**FIELD_CONFIG), impl="jax", data_root=str(root / "data"),
                           quiet=True, modes=(2,))
     return out
+
+
+# Longest files first: `make test`'s two xdist workers take whole files in collection order, and
+# a file with minutes of setup (MJX's compile of the full scene) taken last is the run's tail.
+_FIRST = ("test_mjx.py", "test_active.py", "test_preset.py", "test_training.py")
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item):
+        name = os.path.basename(str(item.fspath))
+        return _FIRST.index(name) if name in _FIRST else len(_FIRST)
+
+    items.sort(key=rank)  # stable: each file keeps its own order
