@@ -2,7 +2,8 @@
 
     python train.py --task modes --data DIR --out RUN      one 1D CNN on one mode's dataset
     python train.py --task compare-modes --episodes N --out RUN [--sizes 250,500,...]
-                                                           the paper's Sec. III-A, one command
+                    [--modes 1,2,3,designed:DIR]           the paper's Sec. III-A, one command
+                                                           (and a probe of design-probe beside)
     python train.py --envs 256 [--episodes N --out RUN --seed S --impl warp]
                                                            active perception (PPO, Sec. II-C):
                                                            behaviour cloning, estimator
@@ -22,7 +23,8 @@ import argparse
 import json
 import sys
 
-from mjx_dlo.cli import UsageError, _Parser, _positive
+from mjx_dlo.cli import UsageError, _list, _Parser, _positive, mode_or_designed
+from mjx_dlo.config import MODES
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.preset import PRESETS
 
@@ -46,6 +48,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="dataset directory (--task modes)")
     p.add_argument("--episodes", type=_positive(int),
                    help="episodes per mode (compare-modes); phase-3 training episodes (active, default 20000)")
+    p.add_argument("--modes", type=_list(mode_or_designed), default=MODES,
+                   help="compare-modes: probing modes, e.g. 1,2,3,designed:DIR (a design-probe result)")
     p.add_argument("--sizes", type=_sizes, default=(), help="training-set sizes for learning curves, e.g. 250,500,1000")
     p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
@@ -131,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
 
             result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs or 256,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
-                                   quiet=args.quiet, overwrite=args.overwrite)
+                                   quiet=args.quiet, overwrite=args.overwrite, modes=args.modes)
     except (UsageError, InputError, RunError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

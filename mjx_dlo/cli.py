@@ -1,5 +1,5 @@
 """`python -m mjx_dlo COMMAND`: simulate, export-scene, generate, bench, identifiability, identify,
-robustness.
+robustness, design-probe.
 
 Bad input gets one line on stderr and exit status 2, and leaves no output file behind.
 """
@@ -38,6 +38,23 @@ def _mode(text: str) -> int:
     if value not in MODES:
         raise argparse.ArgumentTypeError(f"unknown mode {text!r}: choose one of {', '.join(map(str, MODES))}")
     return value
+
+
+def mode_or_designed(text: str):
+    """An argparse type: a mode number 1-3, or designed:DIR (the probe of a finished
+    `design-probe` run in DIR, as a `probes.Mode`)."""
+    if text.startswith("designed:"):
+        from mjx_dlo import design
+
+        try:
+            return design.load(text.removeprefix("designed:"))
+        except InputError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    try:
+        return _mode(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"unknown mode {text!r}: choose one of "
+                                         f"{', '.join(map(str, MODES))} or designed:DIR") from None
 
 
 def _stiffness(text: str) -> float:
@@ -108,7 +125,8 @@ def parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", required=True, help="output .xml")
 
     gen = sub.add_parser("generate", help="a dataset of scripted episodes of one mode (sharded npz + meta.json)")
-    gen.add_argument("--mode", type=_mode, required=True, help="probing mode 1, 2 or 3")
+    gen.add_argument("--mode", type=mode_or_designed, required=True,
+                     help="probing mode 1, 2 or 3, or designed:DIR (a design-probe result)")
     gen.add_argument("--episodes", type=_positive(int), required=True, help="valid episodes to store")
     gen.add_argument("--seed", type=int, default=0, help="root of the per-episode jax.random keys")
     gen.add_argument("--out", required=True, help="dataset directory (created; an existing one is continued)")
@@ -190,7 +208,41 @@ def parser() -> argparse.ArgumentParser:
                      help="numbers of occluded nodes, e.g. 0,3")
     rob.add_argument("--run", action="append", help="a train.py modes run whose 1D CNN to include (repeatable)")
     rob.add_argument("--out", required=True, help="output directory (robustness.json, .md, mae_vs_noise.png)")
+    from mjx_dlo import design
+
+    des = sub.add_parser("design-probe", help="the open-loop probe with the largest worst-case Fisher information")
+    defaults = design.SearchConfig()
+    des.add_argument("--out", required=True, help="output directory (created; a killed run continues in it)")
+    des.add_argument("--rounds", type=_positive(int), default=defaults.rounds, help="cross-entropy search rounds")
+    des.add_argument("--candidates", type=_at_least(2), default=defaults.candidates, help="designs per round")
+    des.add_argument("--phis", type=_list(_unit), default=defaults.phis,
+                     help="stiffness grid of the worst case during the search, values of phi")
+    des.add_argument("--final-phis", type=_list(_unit), default=defaults.final_phis,
+                     help="finer grid on which the finalists and modes 1-3 are compared")
+    des.add_argument("--finalists", type=_positive(int), default=defaults.finalists,
+                     help="best distinct designs re-measured on --final-phis")
+    des.add_argument("--sigma-mm", type=_positive(float), default=defaults.sigma * 1e3,
+                     help="node noise of the Fisher information [mm]")
+    des.add_argument("--h", type=_positive(float), default=defaults.h, help="central-difference step in phi")
+    des.add_argument("--engine", choices=("native", "auto", "jax", "warp"), default="native",
+                     help="native: MuJoCo's C engine, one episode at a time (cached); auto/jax/warp: MJX, "
+                          "--envs episodes per vmapped rollout (warp on a GPU)")
+    des.add_argument("--envs", type=_positive(int), default=256, help="MJX engines: episodes per rollout")
+    des.add_argument("--seed", type=int, default=defaults.seed, help="jax.random seed of the search")
+    des.add_argument("--probe", choices=("paper", "short"), default=defaults.probe,
+                     help="base probe: paper (8 s; a mode for generate) or short (1.2 s, tests)")
     return p
+
+
+def _unit(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a value of phi in [0, 1]")
+    return value
 
 
 def _at_least(low: int):
@@ -309,7 +361,7 @@ def generate(args) -> dict:
     from mjx_dlo import data
 
     impl = data.resolve_generation_impl(args.impl)
-    gen = data.Generation(mode=args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3)
+    gen = data.Generation.of(args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3)
     meta = data.generate(args.out, gen, args.episodes, envs=args.envs, overwrite=args.overwrite, quiet=args.quiet)
     return {k: meta[k] for k in ("mode", "episodes", "attempted", "rejected", "rejected_by_reason", "impl",
                                  "episodes_per_s")} | {"out": args.out}
@@ -413,8 +465,15 @@ def robustness(args) -> dict:
     return robustness_command(args)
 
 
+def design_probe(args) -> dict:
+    from mjx_dlo.design import command
+
+    return command(args)
+
+
 COMMANDS = {"simulate": simulate, "export-scene": export_scene, "generate": generate, "bench": bench,
-            "identifiability": identifiability, "identify": identify, "robustness": robustness}
+            "identifiability": identifiability, "identify": identify, "robustness": robustness,
+            "design-probe": design_probe}
 
 def main(argv: list[str] | None = None) -> int:
     try:

@@ -18,16 +18,20 @@ import time
 import numpy as np
 
 from mjx_dlo import data as datasets
-from mjx_dlo import supervised
+from mjx_dlo import probes, supervised
 from mjx_dlo.config import MODES
 from mjx_dlo.errors import DataError, RunError
-from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison
+from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_name
 
 
 def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
                   data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
-                  quiet: bool = False, overwrite: bool = False, modes: tuple[int, ...] = MODES) -> dict:
+                  quiet: bool = False, overwrite: bool = False, modes: tuple[probes.ModeSpec, ...] = MODES) -> dict:
+    """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs)."""
     impl = datasets.resolve_generation_impl(impl)
+    by_key = {m if isinstance(m, int) else probes.mode(m).label: m for m in modes}
+    if len(by_key) != len(modes):
+        raise DataError("each mode may appear once (and one designed probe at most)")
     n_train_max = len(datasets.split(episodes, config.seed)["train"])
     bad = [n for n in sizes if n > n_train_max or n < config.batch_size]
     if bad:
@@ -36,7 +40,8 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     parent = os.path.dirname(os.path.abspath(out))
     if not os.path.isdir(parent):
         raise RunError(f"output directory {parent} does not exist")
-    spec = {"schema": supervised.RUN_SCHEMA, "task": "compare-modes", "episodes": episodes, "modes": list(modes),
+    spec = {"schema": supervised.RUN_SCHEMA, "task": "compare-modes", "episodes": episodes,
+            "modes": [m if isinstance(m, int) else probes.mode(m).as_dict() for m in modes],
             "impl": impl, "data_seed": data_seed, "train": dataclasses.asdict(config)}
     spec_path = os.path.join(out, "run.json")
     if os.path.isdir(out) and os.listdir(out) and not overwrite:
@@ -59,10 +64,11 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
 
     # 1. One dataset per mode (generation continues where a killed run stopped).
     data_dirs = {}
+    modes = tuple(by_key)  # from here on: 1, 2, 3 or "designed"
     for m in modes:
         data_dirs[m] = os.path.join(data_root, f"mode{m}")
         t0 = time.perf_counter()
-        meta = datasets.generate(data_dirs[m], datasets.Generation(mode=m, seed=data_seed, impl=impl), episodes,
+        meta = datasets.generate(data_dirs[m], datasets.Generation.of(by_key[m], seed=data_seed, impl=impl), episodes,
                                  envs=envs, quiet=quiet)
         clock(f"generate_mode{m}_s", t0)
         timings[f"rejected_mode{m}"] = meta["rejected"]
@@ -103,7 +109,7 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
 
 def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict:
     """summary.json, summary.md, fig2.png (and sizes.json, sizes.png) from finished runs."""
-    modes = sorted(results)
+    modes = sorted(results, key=str)
     summary = {str(m): {"mae": results[m]["test_mae"], "rmse": results[m]["test_rmse"], "n": results[m]["n_test"],
                         "n_train": results[m]["n_train"], "best_epoch": results[m]["best_epoch"],
                         "paper_mae": PAPER_MAE.get(m)} for m in modes}
@@ -120,6 +126,7 @@ def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict
 
 def _write_markdown(path, summary, results, curves, episodes, impl, timings) -> None:
     order = sorted(summary, key=lambda m: summary[m]["mae"])
+    paper_modes = [m for m in summary if m in ("1", "2", "3")]
     paper_order = sorted(PAPER_MAE, key=PAPER_MAE.get)
     lines = [
         f"# Probing-mode comparison ({episodes} episodes per mode, {impl} physics)", "",
@@ -128,17 +135,17 @@ def _write_markdown(path, summary, results, curves, episodes, impl, timings) -> 
     ]
     for m, s in summary.items():
         paper = f"{s['paper_mae']:.4f}" if s["paper_mae"] is not None else "-"
-        lines.append(f"| {m} | {s['mae']:.4f} | {s['rmse']:.4f} | {paper} | {s['n']} | {s['n_train']} | "
+        lines.append(f"| {mode_name(m)} | {s['mae']:.4f} | {s['rmse']:.4f} | {paper} | {s['n']} | {s['n_train']} | "
                      f"{s['best_epoch']} |")
-    lines += ["", f"Ordering by MAE, ours: {' < '.join('Mode ' + m for m in order)}; "
-                  f"paper: {' < '.join(f'Mode {m}' for m in paper_order)}.", ""]
+    lines += ["", f"Ordering by MAE, ours: {' < '.join(mode_name(m) for m in order)}; "
+                  f"paper: {' < '.join(f'Mode {m}' for m in paper_order if str(m) in paper_modes)}.", ""]
     if curves:
         lines += ["## Test MAE against training episodes", "",
-                  "| n train | " + " | ".join(f"Mode {m}" for m in sorted(curves)) + " |",
+                  "| n train | " + " | ".join(mode_name(m) for m in sorted(curves, key=str)) + " |",
                   "| --- |" + " --- |" * len(curves)]
         sizes = sorted({n for c in curves.values() for n, _ in c})
         for n in sizes:
-            row = [f"{dict(curves[m]).get(n, float('nan')):.4f}" for m in sorted(curves)]
+            row = [f"{dict(curves[m]).get(n, float('nan')):.4f}" for m in sorted(curves, key=str)]
             lines.append(f"| {n} | " + " | ".join(row) + " |")
         lines.append("")
     lines += ["## Wall time", "", "| stage | seconds |", "| --- | --- |"]

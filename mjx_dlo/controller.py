@@ -82,10 +82,10 @@ class ArmKinematics:
         return jax.lax.fori_loop(0, iterations, body, q)
 
 
-def orientation_error(rot: jax.Array) -> jax.Array:
-    """Small-angle rotation vector taking the frame rot (3, 3) to GRASP_ROTATION."""
-    want = jnp.asarray(GRASP_ROTATION)
-    return 0.5 * jnp.sum(jnp.cross(rot.T, want.T), axis=0)
+def orientation_error(rot):
+    """Small-angle rotation vector taking the frame rot (3, 3) to GRASP_ROTATION (jax or numpy)."""
+    xp = jnp if isinstance(rot, jax.Array) else np
+    return 0.5 * xp.sum(xp.cross(rot.T, GRASP_ROTATION.T), axis=0)
 
 
 @functools.cache
@@ -93,12 +93,24 @@ def arm_kinematics() -> ArmKinematics:
     return ArmKinematics()
 
 
+REACH_POSITION = 1e-3
+"""Largest TCP position error [m] per axis of a reached target..."""
+REACH_ORIENTATION = 1e-2
+"""...and orientation error [rad] per axis (small-angle rotation vector)."""
+
+
+def reached(err: np.ndarray) -> np.ndarray:
+    """Whether 6-D task errors (..., 6) are within the reach tolerances."""
+    err = np.asarray(err)
+    return (np.abs(err[..., :3]).max(-1) <= REACH_POSITION) & (np.abs(err[..., 3:]).max(-1) <= REACH_ORIENTATION)
+
+
 def initial_posture(target: np.ndarray, iterations: int = 60) -> np.ndarray:
     """Arm joints with the TCP at target in the grasp orientation, from the home posture."""
     kin = arm_kinematics()
     q = _solve_jit(kin, jnp.asarray(kin.home), jnp.asarray(target, jnp.float32), iterations)
     err = np.asarray(_error_jit(kin, q, jnp.asarray(target, jnp.float32)))
-    if np.abs(err[:3]).max() > 1e-3 or np.abs(err[3:]).max() > 1e-2:
+    if not reached(err):
         raise ValueError(f"TCP target {np.round(target, 3).tolist()} is out of the Panda's reach")
     return np.asarray(q)
 
@@ -111,6 +123,62 @@ def _solve_jit(kin, q, target, iterations):
 @functools.partial(jax.jit, static_argnums=(0,))
 def _error_jit(kin, q, target):
     return kin.task_error(q, target)
+
+
+class NativeArm:
+    """The same damped-least-squares solve as `ArmKinematics.solve`, on MuJoCo's C
+    kinematics in float64: a 60-iteration solve in milliseconds on a CPU, where the jitted
+    JAX one takes about a second, for checking the reach of many probe designs (`reach`)."""
+
+    def __init__(self, panda: Panda = PANDA, scene: Scene = SCENE):
+        import mujoco
+
+        self._mj = mujoco
+        self.model = build_arm_spec(panda, scene).compile()
+        self.data = mujoco.MjData(self.model)
+        self._qpos = np.array([self.model.jnt_qposadr[self.model.joint(j).id] for j in ARM_JOINTS])
+        self._dofs = np.array([self.model.jnt_dofadr[self.model.joint(j).id] for j in ARM_JOINTS])
+        self._tcp = self.model.site(TCP_SITE).id
+        self.lower, self.upper = np.asarray(panda.joint_lower), np.asarray(panda.joint_upper)
+        self.home = np.asarray(panda.home, np.float64)
+
+    def _error_and_jacobian(self, q: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mj, m, d = self._mj, self.model, self.data
+        d.qpos[self._qpos] = q
+        mj.mj_kinematics(m, d)
+        mj.mj_comPos(m, d)
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mj.mj_jacSite(m, d, jacp, jacr, self._tcp)
+        rot = d.site_xmat[self._tcp].reshape(3, 3)
+        err = np.concatenate([target - d.site_xpos[self._tcp], orientation_error(rot)])
+        return err, np.concatenate([jacp[:, self._dofs], jacr[:, self._dofs]])
+
+    def solve(self, target: np.ndarray, iterations: int = 60, damping: float = 1e-2,
+              posture_gain: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+        """Joints (7,) from the home posture toward target, and the 6-D task error left."""
+        q, target = self.home.copy(), np.asarray(target, np.float64)
+        for _ in range(iterations):
+            err, jac = self._error_and_jacobian(q, target)
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + damping**2 * np.eye(6))
+            q = np.clip(q + pinv @ err + (np.eye(7) - pinv @ jac) @ (posture_gain * (self.home - q)),
+                        self.lower, self.upper)
+        return q, self._error_and_jacobian(q, target)[0]
+
+
+@functools.cache
+def native_arm() -> NativeArm:
+    return NativeArm()
+
+
+def reach(targets: np.ndarray, iterations: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """`initial_posture` for many TCP targets (N, 3), in the C engine (`NativeArm`): joints
+    (N, 7) float32 and whether each target is reached (N,), instead of an error."""
+    arm = native_arm()
+    solved = [arm.solve(t, iterations) for t in np.asarray(targets, np.float64).reshape(-1, 3)]
+    if not solved:
+        return np.zeros((0, 7), np.float32), np.zeros(0, bool)
+    q, err = (np.array(x) for x in zip(*solved, strict=True))
+    return q.astype(np.float32), reached(err)
 
 
 def clip_displacement(delta: jax.Array) -> jax.Array:

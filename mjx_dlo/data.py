@@ -57,8 +57,8 @@ def shapes(steps: int = PROBE.steps) -> dict[str, tuple[int, ...]]:
 class Generation:
     """What defines a dataset: two runs with equal settings store the same episodes."""
 
-    mode: int
-    """Probing mode (1, 2 or 3)."""
+    mode: int | str
+    """Probing mode (1, 2 or 3), or "designed" (a probe of `mjx_dlo.design`)."""
     seed: int = 0
     """Root of the per-episode `jax.random` keys."""
     impl: str = "native"
@@ -69,9 +69,29 @@ class Generation:
     valid episode. A good grasp measures under 2 mm (SIM_NOTES, tests); a lost grasp
     leaves the point behind by centimetres."""
 
+    design: dict | None = None
+    """A designed probe's `probes.Mode` (`Mode.as_dict()`: grasp, pin, heading, timing);
+    None for modes 1-3. Part of the identity: another design is another dataset."""
+
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise DataError(f"unknown mode {self.mode!r}: choose one of {', '.join(map(str, MODES))}")
+        if self.mode == "designed":
+            if not isinstance(self.design, dict):
+                raise DataError("a designed mode needs its design (design.json of `python -m mjx_dlo design-probe`)")
+        elif self.mode not in MODES:
+            raise DataError(f"unknown mode {self.mode!r}: choose one of {', '.join(map(str, MODES))} or designed:DIR")
+        elif self.design is not None:
+            raise DataError(f"mode {self.mode} takes no design")
+
+    @property
+    def probe_mode(self) -> probes.Mode:
+        """The motion the episodes run."""
+        return probes.Mode.from_dict(self.design) if self.design is not None else probes.mode(self.mode)
+
+    @staticmethod
+    def of(mode: probes.ModeSpec, **settings) -> Generation:
+        """The generation of a mode number or a (designed) `probes.Mode`."""
+        m = probes.mode(mode)
+        return Generation(mode=m.number, design=m.as_dict() if m.number == "designed" else None, **settings)
         if self.impl not in ("native", "jax", "warp"):
             raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
 
@@ -104,8 +124,10 @@ def physics_constants() -> dict:
 
 def identity(gen: Generation) -> dict:
     """What must agree between a dataset on disk and a run that extends it (JSON types)."""
-    return json.loads(json.dumps({"schema": SCHEMA, "generation": dataclasses.asdict(gen),
-                                  "physics": physics_constants()}))
+    generation = dataclasses.asdict(gen)
+    if generation["design"] is None:  # modes 1-3: the identity of datasets made before designs existed
+        del generation["design"]
+    return json.loads(json.dumps({"schema": SCHEMA, "generation": generation, "physics": physics_constants()}))
 
 
 def stiffness_of(seed: int, episodes) -> np.ndarray:
@@ -118,13 +140,15 @@ def stiffness_of(seed: int, episodes) -> np.ndarray:
     return stiffness_from_phi(np.asarray(u, np.float64))
 
 
-def faults(batch: dict[str, np.ndarray], mode: int, max_slip: float) -> list[str]:
-    """Per episode: '' when valid, else why it is rejected."""
+def faults(batch: dict[str, np.ndarray], mode: probes.ModeSpec, max_slip: float, probe=PROBE) -> list[str]:
+    """Per episode: '' when valid, else why it is rejected. `probe`: the timing of a mode
+    without its own (the grasp is checked from the end of the lift)."""
     finite = np.ones(len(batch["features"]), bool)
     for name in ("features", "state", "nodes0"):
         finite &= np.isfinite(batch[name].reshape(len(finite), -1)).all(axis=1)
+    m = probes.mode(mode)
     with np.errstate(invalid="ignore"):
-        slip = metrics.grasp_slip(batch["nodes0"], batch["features"], batch["state"], probes.mode(mode).grasp_vertex)
+        slip = metrics.grasp_slip(batch["nodes0"], batch["features"], batch["state"], m.grasp_vertex, m.probe or probe)
     reasons = []
     for ok, s in zip(finite, slip, strict=True):
         if not ok:
@@ -144,7 +168,7 @@ Rollout = Callable[[np.ndarray], dict[str, np.ndarray]]
 """A batch of stiffnesses (B,) [Pa] -> features, state, action, nodes0 with leading axis B."""
 
 
-def simulator_rollout(mode: int, impl: str, envs: int) -> Rollout:
+def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int) -> Rollout:
     """The scripted episodes of a mode on one of the simulators (compiled once per impl and
     batch size and shared by all modes: the mode enters as data)."""
     plan = probes.plan(mode)
@@ -319,14 +343,14 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
     rejected = [(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)]
     bar = Progress(episodes, "episodes", f"mode {gen.mode} ", done=min(valid, episodes), quiet=quiet)
     if valid < episodes and rollout is None:
-        rollout = simulator_rollout(gen.mode, gen.impl, envs)
+        rollout = simulator_rollout(gen.probe_mode, gen.impl, envs)
     while valid < episodes:
         ids = np.arange(next_id, next_id + envs)
         stiffness = stiffness_of(gen.seed, ids)
         t0 = time.perf_counter()
         batch = rollout(stiffness)
         seconds = time.perf_counter() - t0
-        reasons = faults(batch, gen.mode, gen.max_slip)
+        reasons = faults(batch, gen.probe_mode, gen.max_slip)
         keep = np.array([not r for r in reasons])
         shard = {
             "features": batch["features"][keep].astype(np.float32),

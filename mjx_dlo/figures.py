@@ -44,20 +44,29 @@ def error_distribution(errors: np.ndarray, path: str, title: str) -> None:
     _save(fig, path)
 
 
+def mode_color(m) -> str:
+    """Mode 1-3 in C0-C2 everywhere; any other (a designed probe) in C3."""
+    return f"C{int(m) - 1}" if str(m) in ("1", "2", "3") else "C3"
+
+
+def mode_name(m) -> str:
+    return f"Mode {m}" if str(m) in ("1", "2", "3") else str(m)
+
+
 def mode_comparison(errors: dict[int, np.ndarray], path: str) -> None:
     """The paper's Fig. 2: the error distribution of each mode's estimator, shared axes."""
     plt = _pyplot()
-    modes = sorted(errors)
+    modes = sorted(errors, key=str)
     fig, axes = plt.subplots(1, len(modes), figsize=(4.2 * len(modes), 3.4), sharex=True, sharey=True)
     axes = np.atleast_1d(axes)
     span = max(float(np.abs(e).max()) for e in errors.values()) or 1e-3
     bins = np.linspace(-span, span, 41)
     for ax, m, letter in zip(axes, modes, "abcdef", strict=False):
         e = errors[m]
-        ax.hist(e, bins=bins, color=f"C{m - 1}", alpha=0.85)
+        ax.hist(e, bins=bins, color=mode_color(m), alpha=0.85)
         ax.axvline(0, color="k", lw=0.8)
-        ax.set_title(f"({letter}) Mode {m}: MAE {np.abs(e).mean():.4f} (paper {PAPER_MAE.get(m, float('nan')):.4f})",
-                     fontsize=10)
+        paper = f" (paper {PAPER_MAE[m]:.4f})" if m in PAPER_MAE else ""
+        ax.set_title(f"({letter}) {mode_name(m)}: MAE {np.abs(e).mean():.4f}{paper}", fontsize=10)
         ax.set_xlabel(r"$\phi_{pred} - \phi_{true}$")
     axes[0].set_ylabel("test episodes")
     _save(fig, path)
@@ -67,11 +76,11 @@ def learning_curves(sizes: dict[int, list[tuple[int, float]]], path: str) -> Non
     """Test MAE against training-set size, one line per mode, log-log."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
-    for m in sorted(sizes):
+    for m in sorted(sizes, key=str):
         n, mae = zip(*sorted(sizes[m]), strict=True)
-        ax.plot(n, mae, "o-", color=f"C{m - 1}", label=f"Mode {m}")
+        ax.plot(n, mae, "o-", color=mode_color(m), label=mode_name(m))
         if m in PAPER_MAE:
-            ax.axhline(PAPER_MAE[m], color=f"C{m - 1}", ls=":", lw=0.8)
+            ax.axhline(PAPER_MAE[m], color=mode_color(m), ls=":", lw=0.8)
     ax.set(xscale="log", yscale="log", xlabel="training episodes", ylabel=r"test MAE on $\phi$",
            title="How many episodes a mode needs (dotted: paper, 8,000 train)")
     ticks = sorted({n for c in sizes.values() for n, _ in c})
@@ -190,4 +199,33 @@ def mae_vs_noise(rows: list[dict], path: str) -> None:
     ax.set(yscale="log", xlabel="node noise sigma [mm]", ylabel=r"MAE on $\phi$",
            title="Estimators under tracking noise and occlusion")
     ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def design_probe(result: dict, search: dict, path: str) -> None:
+    """The designed probe (`mjx_dlo.design`): (a) its Cramer-Rao bound against stiffness
+    beside modes 1-3, (b) every candidate's worst-case bound by search round."""
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 3.8))
+    e = 10.0 ** (4.0 + 2.0 * np.asarray(result["phi_grid"]))
+    for name, crb in sorted(result["crb_phi"].items(), key=lambda kv: str(kv[0])):
+        if crb:
+            left.plot(e, crb, "o-", color=mode_color(name), label=mode_name(name))
+    left.set(xscale="log", yscale="log", xlabel="bending stiffness E [Pa]", ylabel=r"CRB on $\phi$ (std)",
+             title=f"(a) bound at node noise {result['sigma_m'] * 1e3:g} mm ({result['engine']})")
+    left.grid(alpha=0.3, which="both")
+    left.legend(fontsize=8)
+    for rnd in search["rounds"]:
+        worst = [1.0 / np.sqrt(c["worst_information"]) for c in rnd["candidates"]
+                 if c.get("design") and c.get("worst_information")]
+        right.scatter(np.full(len(worst), rnd["round"]) + np.linspace(-0.2, 0.2, len(worst)), worst, s=6,
+                      color="C3", alpha=0.5)
+    for c in search["rounds"][0]["candidates"]:
+        if c.get("reference") and c.get("worst_information"):
+            right.axhline(1.0 / np.sqrt(c["worst_information"]), color=mode_color(c["reference"]), ls=":",
+                          label=f"Mode {c['reference']}")
+    right.set(yscale="log", xlabel="search round", ylabel=r"worst-case CRB on $\phi$",
+              title="(b) candidates within the limits, by round")
+    right.grid(alpha=0.3, which="both")
+    right.legend(fontsize=8)
     _save(fig, path)

@@ -40,8 +40,8 @@ from collections.abc import Callable
 import numpy as np
 
 from mjx_dlo import identifiability as ident
-from mjx_dlo.config import (CABLE, FEATURES_DIM, IDENTIFICATION, PANDA, PROBE, SCENE, SHORT_PROBE, Identification,
-                            Probe, stiffness_from_phi)
+from mjx_dlo.config import (CABLE, FEATURES_DIM, IDENTIFICATION, MODES, PANDA, PROBE, SCENE, SHORT_PROBE,
+                            Identification, Probe, stiffness_from_phi)
 from mjx_dlo.errors import DataError, InputError
 
 NODES = len(CABLE.tracked_vertices)
@@ -316,6 +316,9 @@ def observations(data_dir: str | None = None, episode: str | None = None, episod
         raise InputError("give one of --data DIR or --episode FILE")
     if data_dir is not None:
         ds = data.load(data_dir, episodes)
+        if ds.meta["mode"] not in MODES:
+            raise DataError(f"{data_dir} holds episodes of a {ds.meta['mode']} probe: model-based identification "
+                            f"and its library take modes {', '.join(map(str, MODES))}")
         if mode is not None and mode != ds.meta["mode"]:
             raise DataError(f"--mode {mode} but {data_dir} holds mode {ds.meta['mode']}")
         theirs = ds.meta.get("identity", {}).get("physics", {}).get("probe", {})

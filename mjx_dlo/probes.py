@@ -12,6 +12,10 @@ pinned:
 
 A scripted episode goes through the same action interface as the learned policy: the
 actions are the per-step TCP displacements of the scripted path plus the gripper command.
+
+A designed probe (`mjx_dlo.design`, `--mode designed:DIR`) is a `Mode` of the same motion
+with its own grasp vertex, pin, drag heading and `Probe` (lift, drag distance, drag timing);
+every function here takes either a mode number or such a `Mode`.
 """
 
 from __future__ import annotations
@@ -28,12 +32,53 @@ from mjx_dlo.config import CABLE, MODES, PROBE, SCENE, Cable, Probe, Scene
 
 @dataclasses.dataclass(frozen=True)
 class Mode:
-    number: int
+    number: int | str
+    """1, 2 or 3 (the paper's), or "designed"."""
     grasp_vertex: int
     pinned: bool
+    """Vertex 0 pinned to the table."""
+    heading: float = 0.0
+    """Drag direction in the table plane [rad] from +x (across the cable, away from the
+    robot) toward +y. Free ends only: with a pin the drag runs on the circle about it."""
+    probe: Probe | None = None
+    """The motion's own timing, lift and drag (a designed probe); None: the caller's."""
+
+    @property
+    def label(self) -> str:
+        """'1', '2', '3' or 'designed': names of its dataset and run directories."""
+        return str(self.number)
+
+    def as_dict(self) -> dict:
+        """JSON-ready; `from_dict` inverts it."""
+        return json_ready(dataclasses.asdict(self))
+
+    @staticmethod
+    def from_dict(d: dict) -> Mode:
+        probe = d.get("probe")
+        if probe is not None:
+            probe = Probe(**{k: tuple(v) if isinstance(v, list) else v for k, v in probe.items()})
+        return Mode(number=d["number"], grasp_vertex=int(d["grasp_vertex"]), pinned=bool(d["pinned"]),
+                    heading=float(d.get("heading", 0.0)), probe=probe)
 
 
-def mode(number: int, cable: Cable = CABLE) -> Mode:
+ModeSpec = int | Mode
+"""A mode number of the paper's, or a `Mode` (a designed probe)."""
+
+
+def json_ready(obj):
+    """Tuples to lists, numpy scalars to Python ones, recursively (what JSON gives back)."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def mode(number: ModeSpec, cable: Cable = CABLE) -> Mode:
+    if isinstance(number, Mode):
+        return number
     if number not in MODES:
         raise ValueError(f"unknown mode {number!r}: choose one of {', '.join(map(str, MODES))}")
     quarter = cable.segments // 4
@@ -56,10 +101,11 @@ def min_jerk(t, t0: float, t1: float):
     return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
-def tcp_path(t, grasp_point, probe: Probe = PROBE, pivot=None):
+def tcp_path(t, grasp_point, probe: Probe = PROBE, pivot=None, heading: float = 0.0):
     """Scripted TCP position [m] at time t [s] for a grasp at grasp_point (3,).
 
-    The drag runs `probe.drag` in +x, across the cable. With a pinned end at `pivot` it runs
+    The drag runs `probe.drag` in +x, across the cable (turned by `heading` toward +y).
+    With a pinned end at `pivot` it runs
     the same distance on the circle about the pin instead, always perpendicular to the
     pin-to-grasp line: the cable is inextensible, and a straight drag would have to stretch
     it (sqrt(0.48^2 + 0.15^2) - 0.48 = 23 mm; the rod then slides through the grasp).
@@ -69,7 +115,7 @@ def tcp_path(t, grasp_point, probe: Probe = PROBE, pivot=None):
     up = min_jerk(t, *probe.t_lift)
     across = probe.drag * min_jerk(t, *probe.t_drag)
     if pivot is None:
-        planar = jnp.stack([across, 0.0 * t])
+        planar = across * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
     else:
         arm = grasp_point[:2] - jnp.asarray(pivot)[:2]  # pin to grasp, in the table plane
         radius = jnp.linalg.norm(arm)
@@ -91,13 +137,13 @@ def times(probe: Probe = PROBE, scene: Scene = SCENE) -> np.ndarray:
     return np.arange(probe.steps) / scene.control_hz
 
 
-def scripted_actions(grasp_point, probe: Probe = PROBE, scene: Scene = SCENE, pivot=None):
+def scripted_actions(grasp_point, probe: Probe = PROBE, scene: Scene = SCENE, pivot=None, heading: float = 0.0):
     """Actions (steps, 4) = [gripper, dx, dy, dz]: row k is issued at t_k for [t_k, t_k+1).
 
     The last row (t = T) starts no interval: zero displacement, gripper held.
     """
     t = jnp.asarray(times(probe, scene))
-    path = jax.vmap(lambda ti: tcp_path(ti, grasp_point, probe, pivot))(t)
+    path = jax.vmap(lambda ti: tcp_path(ti, grasp_point, probe, pivot, heading))(t)
     delta = jnp.concatenate([path[1:] - path[:-1], jnp.zeros((1, 3))])
     grip = jnp.concatenate([grip_command(t[1:], probe), grip_command(t[-1:], probe)])
     return jnp.concatenate([grip[:, None], delta], axis=1)
@@ -107,15 +153,20 @@ def start_tcp(grasp_point, probe: Probe = PROBE) -> np.ndarray:
     return np.asarray(grasp_point) + np.array([0.0, 0.0, probe.approach_height])
 
 
-def plan(number: int, cable: Cable = CABLE, scene: Scene = SCENE, probe: Probe = PROBE) -> dict[str, np.ndarray]:
-    """Inputs of every scripted episode of a mode: actions, start posture and TCP, pin."""
+def plan(number: ModeSpec, cable: Cable = CABLE, scene: Scene = SCENE, probe: Probe = PROBE,
+         q0: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Inputs of every scripted episode of a mode: actions, start posture and TCP, pin.
+
+    A designed mode's own `Probe` replaces `probe` (it keeps the episode's duration). `q0`,
+    when given, is the start posture already solved (`controller.reach` for many at once)."""
     m = mode(number, cable)
+    probe = m.probe or probe
     grasp = rest_vertex(m.grasp_vertex, cable, scene)
     tcp0 = start_tcp(grasp, probe)
     pivot = rest_vertex(0, cable, scene) if m.pinned else None
     return {
-        "actions": np.asarray(scripted_actions(grasp, probe, scene, pivot), np.float32),
-        "q0": initial_posture(tcp0).astype(np.float32),
+        "actions": np.asarray(scripted_actions(grasp, probe, scene, pivot, m.heading), np.float32),
+        "q0": (initial_posture(tcp0) if q0 is None else np.asarray(q0)).astype(np.float32),
         "tcp0": tcp0.astype(np.float32),
         "pinned": np.asarray(m.pinned),
     }

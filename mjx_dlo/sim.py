@@ -180,13 +180,15 @@ class Simulator:
         plan_axes = (0, None, None, None)
         return {
             "init": jax.jit(jax.vmap(self.init, in_axes=plan_axes)),
+            "init_each": jax.jit(jax.vmap(self.init)),  # a plan per episode (probe design)
             "step": jax.jit(jax.vmap(self.step)),
             "mark_rest": jax.jit(jax.vmap(self.mark_rest)),
             "observe": jax.jit(jax.vmap(self.observe)),
         }
 
     def rollout(self, stiffness, actions, q0, tcp0, pinned) -> dict[str, np.ndarray]:
-        """A batch of episodes, one per stiffness (B,) [Pa], all under actions (steps, 4).
+        """A batch of episodes, one per stiffness (B,) [Pa], all under actions (steps, 4);
+        or each under its own plan: actions (B, steps, 4), q0 (B, 7), tcp0 (B, 3), pinned (B,).
 
         Returns features (B, steps, 75), state (B, steps, 22), action (B, steps, 4) and the
         tracked nodes' t = 0 positions nodes0 (B, 25, 3); record k
@@ -195,21 +197,23 @@ class Simulator:
         f = self.batched
         stiffness = jnp.asarray(stiffness, jnp.float32)
         batch = stiffness.shape[0]
-        state = f["init"](stiffness, q0, tcp0, pinned)
-        state = f["mark_rest"](f["step"](state, jnp.zeros((batch, 4))))
-        feats, props = [], []
         actions = jnp.asarray(actions, jnp.float32)
-        for k in range(actions.shape[0]):
+        each = actions.ndim == 3
+        state = (f["init_each"] if each else f["init"])(stiffness, q0, tcp0, pinned)
+        state = f["mark_rest"](f["step"](state, jnp.zeros((batch, 4))))
+        actions = actions if each else jnp.broadcast_to(actions, (batch, *actions.shape))
+        feats, props = [], []
+        for k in range(actions.shape[1]):
             feat, prop = f["observe"](state)
             feats.append(feat)
             props.append(prop)
-            if k + 1 < actions.shape[0]:
-                state = f["step"](state, jnp.broadcast_to(actions[k], (batch, 4)))
+            if k + 1 < actions.shape[1]:
+                state = f["step"](state, actions[:, k])
         return {
             "nodes0": np.asarray(state.rest),
             "features": np.stack(feats, axis=1),
             "state": np.stack(props, axis=1),
-            "action": np.broadcast_to(np.asarray(actions), (batch, *actions.shape)).copy(),
+            "action": np.asarray(actions).copy(),
         }
 
     def run(self, mode_number: int, stiffness) -> dict[str, np.ndarray]:

@@ -83,14 +83,16 @@ def synthetic_rollout(mode: int, broken: dict | None = None):
     from mjx_dlo import probes
     from mjx_dlo.config import PROBE
 
-    grasp = 3 * (probes.mode(mode).grasp_vertex // 2)
+    m = probes.mode(mode)  # a number, or a designed `probes.Mode`
+    grasp = 3 * (m.grasp_vertex // 2)
+    scale = 1.0 + 0.2 * (m.number if isinstance(m.number, int) else 4)
 
     def run(stiffness):
         n, steps = len(stiffness), PROBE.steps
         t = np.linspace(0.0, 1.0, steps)[None, :, None]
         phi = (np.log10(stiffness)[:, None, None] - 4.0) / 2.0
         along = np.linspace(-1.0, 1.0, 75)[None, None, :]
-        features = 0.01 * t * np.cos(3.0 * along * (1.0 + phi)) * (1.0 + 0.2 * mode)
+        features = 0.01 * t * np.cos(3.0 * along * (1.0 + phi)) * scale
         state = np.zeros((n, steps, 22))
         state[:, :, 14:17] = features[:, :, grasp:grasp + 3]
         for test, kind in (broken or {}).items():
