@@ -207,6 +207,8 @@ def parser() -> argparse.ArgumentParser:
     rob.add_argument("--missing", type=_list(_at_least(0)), default=(0,),
                      help="numbers of occluded nodes, e.g. 0,3")
     rob.add_argument("--run", action="append", help="a train.py modes run whose 1D CNN to include (repeatable)")
+    rob.add_argument("--held-out", action="store_true",
+                     help="only the test split of the first --run's dataset (the episodes its CNN never saw)")
     rob.add_argument("--out", required=True, help="output directory (robustness.json, .md, mae_vs_noise.png)")
     from mjx_dlo import design
 

@@ -243,10 +243,10 @@ class NativeEngine:
 class MJXEngine:
     """MJX (jax or warp), `envs` episodes per vmapped rollout, each with its own plan."""
 
-    def __init__(self, impl: str, envs: int, base: Probe = PROBE, max_slip: float = 5e-3):
+    def __init__(self, impl: str, envs: int, base: Probe = PROBE, max_slip: float = 5e-3, sim=None):
         from mjx_dlo.sim import Simulator
 
-        self.sim = Simulator(impl=impl, probe=base, nworld=envs)
+        self.sim = sim if sim is not None else Simulator(impl=impl, probe=base, nworld=envs)
         self.name, self.envs, self.base, self.max_slip = self.sim.impl, envs, base, max_slip
 
     def episodes(self, jobs: list[tuple[probes.Mode, dict, float]]) -> list[tuple[np.ndarray, str]]:

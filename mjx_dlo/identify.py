@@ -521,6 +521,27 @@ def learned_estimators(runs: list[str]) -> dict[str, Callable[[np.ndarray], np.n
     return out
 
 
+def supervised_spec(run: str) -> dict:
+    from mjx_dlo import supervised
+
+    return supervised.load_run(run)["spec"]
+
+
+def held_out(data_dir: str, spec: dict, episodes: int | None, probe: Probe) -> Observations:
+    """The test split of a train.py modes run (`data.split` of its episodes by its seed) of
+    the dataset it was trained on: the episodes none of its estimators saw (the first
+    `episodes` of them)."""
+    from mjx_dlo import data
+
+    obs = observations(data_dir, None, int(spec["episodes"]), None, probe)
+    ours = data.load(data_dir, int(spec["episodes"])).meta["identity"]
+    if spec.get("data_identity") != ours:
+        raise DataError(f"{data_dir} is not the dataset the run was trained on")
+    test = data.split(int(spec["episodes"]), int(spec["train"]["seed"]))["test"][:episodes]
+    source = dict(obs.source, episode_ids=[obs.source["episode_ids"][i] for i in test], split="test")
+    return Observations(obs.features[test], obs.mode, obs.phi[test], obs.nodes0[test], source)
+
+
 def robustness_command(args) -> dict:
     """`python -m mjx_dlo robustness`: the table (markdown and JSON) and the figure in --out."""
     import sys
@@ -534,13 +555,18 @@ def robustness_command(args) -> dict:
     if not os.path.isdir(parent):
         raise InputError(f"output directory {parent} does not exist")
     probe = PROBES[args.probe]
-    obs = observations(args.data, None, args.episodes, None, probe)
+    learned = learned_estimators(args.run or [])
+    if args.held_out:
+        if not args.run:
+            raise InputError("--held-out takes the test split of the first --run: give one")
+        obs = held_out(args.data, supervised_spec(args.run[0]), args.episodes, probe)
+    else:
+        obs = observations(args.data, None, args.episodes, None, probe)
     if obs.phi is None:
         raise InputError("robustness needs a dataset with known phi")
     for k in args.missing:
         if not 0 <= k < NODES - 1:
             raise InputError(f"--missing {k}: between 0 and {NODES - 2} of the {NODES} nodes")
-    learned = learned_estimators(args.run or [])
     for name, f in learned.items():
         if f.mode != obs.mode:
             raise InputError(f"{name} was trained on mode {f.mode}, the data is mode {obs.mode}")

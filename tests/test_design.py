@@ -186,3 +186,30 @@ def test_the_c_engine_information_is_identifiabilitys(tmp_path):
     assert math.isfinite(res["worst_information"]) and res["worst_information"] > 0
     # A second call reads the cached episodes.
     assert design.information(eng, [(mode, plan, (0.5,), 0.05)], 1e-3)[0] == res
+
+
+def test_the_mjx_engine_batches_pads_and_checks_each_episode():
+    """MJXEngine's bookkeeping on a stand-in simulator: jobs go out in batches of `envs`
+    (the last one padded), each with its own plan, and come back in order with their faults."""
+    calls = []
+
+    class FakeSim:
+        impl = "fake"
+
+        def rollout(self, stiffness, actions, q0, tcp0, pinned):
+            calls.append((len(stiffness), actions.shape))
+            n = len(stiffness)
+            feats = np.log10(stiffness)[:, None, None] * np.ones((n, PROBE.steps, 75))
+            state = np.zeros((n, PROBE.steps, 22))
+            state[:, :, 14:17] = feats[:, :, 36:39]  # the TCP on the grasped node (vertex 24)
+            state[pinned.astype(bool), 40:, 14] += 0.02  # pinned plans "lose the grasp"
+            return {"features": feats, "state": state, "nodes0": np.zeros((n, 25, 3)), "action": actions}
+
+    engine = design.MJXEngine("fake", 4, sim=FakeSim())
+    plans = {m: probes.plan(m, q0=ZERO_Q) for m in (1, 2)}
+    jobs = [(probes.mode(m), plans[m], phi) for m in (2, 1, 2) for phi in (0.0, 0.5)]
+    got = engine.episodes(jobs)
+    assert calls == [(4, (4, PROBE.steps, 4)), (4, (4, PROBE.steps, 4))]
+    for (mode, _, phi), (features, fault) in zip(jobs, got, strict=True):
+        np.testing.assert_allclose(features[0, 0], 4.0 + 2.0 * phi)
+        assert ("slipped" in fault) == mode.pinned

@@ -261,6 +261,18 @@ def test_robustness_command_with_a_trained_cnn_run(planted, tmp_path):
         ("model-based", 0), ("1D CNN", 0), ("model-based", 3), ("1D CNN", 3)]
     assert all(math.isfinite(r["mae_phi"]) and r["n"] == 12 for r in rows)
     assert rows[3]["missing_nodes"].startswith("filled by linear interpolation")
+    # --held-out: only the run's test split, the episodes its CNN never saw.
+    held = tmp_path / "held"
+    assert cli.main(["robustness", "--data", planted["data"], "--library", planted["library"], "--grid-points", "11",
+                     "--noise-mm", "1", "--run", run, "--held-out", "--out", str(held)]) == 0
+    result = json.loads((held / "robustness.json").read_text())
+    from mjx_dlo import data
+
+    test = data.split(12, 0)["test"]
+    assert result["observations"]["split"] == "test" and all(r["n"] == len(test) for r in result["rows"])
+    assert result["observations"]["episode_ids"] == data.load(planted["data"]).episode[test].tolist()
+    assert cli.main(["robustness", "--data", planted["data"], "--library", planted["library"], "--held-out",
+                     "--out", str(tmp_path / "none")]) == 2
 
 
 def test_identify_an_episode_file(planted, tmp_path, capsys):

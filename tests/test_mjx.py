@@ -51,3 +51,15 @@ def test_mjx_batch_size_invariance(mjx_short, short_plan):
     sim, out = mjx_short
     alone = sim.rollout(np.array([E_HI]), **short_plan)
     assert np.abs(alone["features"][0] - out["features"][1]).max() < 5e-4
+
+
+@pytest.mark.slow  # ~30 s more of MJX on the CPU (a quarter of the probe): in make test-all
+def test_a_plan_per_episode_is_the_shared_plan_when_equal(mjx_short, short_plan):
+    """The probe-design engine gives each episode its own plan (`Simulator.rollout` with
+    batched plans, `init_each`); with equal plans it is the shared-plan rollout."""
+    sim, out = mjx_short
+    part = {**short_plan, "actions": short_plan["actions"][:3]}
+    each = {k: np.stack([np.asarray(v)] * 2) for k, v in part.items()}
+    got = sim.rollout(np.array([E_LO, E_HI]), **each)
+    np.testing.assert_allclose(got["features"], out["features"][:, :3], atol=1e-6)
+    np.testing.assert_allclose(got["state"], out["state"][:, :3], atol=1e-5)
