@@ -106,12 +106,23 @@ def reached(err: np.ndarray) -> np.ndarray:
 
 
 def initial_posture(target: np.ndarray, iterations: int = 60) -> np.ndarray:
-    """Arm joints with the TCP at target in the grasp orientation, from the home posture."""
+    """Arm joints with the TCP at target in the grasp orientation, from the home posture.
+
+    Memoized per (float32 target, iterations): the solve is a pure function of them, and its
+    60-iteration loop costs ~1.4 s on a CPU (XLA:CPU loop bodies), paid by every scripted
+    episode's plan (`probes.plan`) otherwise. Each call gets its own copy."""
+    key = np.asarray(target, np.float32)
+    return _initial_posture(key.tobytes(), key.shape, iterations).copy()
+
+
+@functools.lru_cache(maxsize=256)
+def _initial_posture(target: bytes, shape: tuple, iterations: int) -> np.ndarray:
     kin = arm_kinematics()
-    q = _solve_jit(kin, jnp.asarray(kin.home), jnp.asarray(target, jnp.float32), iterations)
-    err = np.asarray(_error_jit(kin, q, jnp.asarray(target, jnp.float32)))
+    tcp = jnp.asarray(np.frombuffer(target, np.float32).reshape(shape))
+    q = _solve_jit(kin, jnp.asarray(kin.home), tcp, iterations)
+    err = np.asarray(_error_jit(kin, q, tcp))
     if not reached(err):
-        raise ValueError(f"TCP target {np.round(target, 3).tolist()} is out of the Panda's reach")
+        raise ValueError(f"TCP target {np.round(np.asarray(tcp), 3).tolist()} is out of the Panda's reach")
     return np.asarray(q)
 
 

@@ -103,6 +103,20 @@ def test_modes():
         probes.mode(4)
 
 
+def test_the_start_posture_is_memoized_and_each_call_gets_its_own_copy():
+    from mjx_dlo import controller
+
+    tcp0 = probes.start_tcp(probes.rest_vertex(24))
+    first, second = controller.initial_posture(tcp0), controller.initial_posture(tcp0)
+    assert first is not second and np.array_equal(first, second)
+    first[:] = 0.0  # a caller's edit stays its own
+    np.testing.assert_array_equal(controller.initial_posture(tcp0), second)
+    err, _ = controller.native_arm()._error_and_jacobian(np.asarray(second, np.float64), tcp0)
+    assert controller.reached(err)  # the posture reaches its target (C kinematics: no compile)
+    with pytest.raises(ValueError, match="out of the Panda's reach"):
+        controller.initial_posture(np.array([2.0, 0.0, 0.5]))
+
+
 def test_signal_layout():
     nodes = np.arange(75, dtype=float).reshape(25, 3)
     feat = deformation(nodes, nodes - [1.0, 2.0, 3.0])
