@@ -14,7 +14,7 @@ install: $(PY)
 	$(PY) -m pip install --quiet -e '.[test]'
 
 test: install
-	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
+	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile --no-loadscope-reorder
 
 test-all: install
 	$(PY) -m pytest -q

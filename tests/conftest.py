@@ -148,6 +148,9 @@ def field_run(tmp_path_factory):
 
 # Longest files first: `make test`'s two xdist workers take whole files in collection order, and
 # a file with minutes of setup (MJX's compile of the full scene) taken last is the run's tail.
+# Only with --no-loadscope-reorder (the Makefile passes it): by default pytest-xdist >= 3.5
+# reorders whole files by their number of tests, which put test_mjx.py (one test, the longest
+# file) last. The rest keep their alphabetical order, which ends in short files.
 _FIRST = ("test_mjx.py", "test_active.py", "test_preset.py", "test_training.py")
 
 
