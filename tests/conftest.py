@@ -10,8 +10,9 @@ import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 # One persistent compilation cache per test session, shared with the subprocesses that tests
-# start (CLI runs, the two-device check): a computation compiled by one simulator, trainer or
-# process is loaded, not compiled again, by the next (measured: a 14 s compile loads in 0.5 s).
+# start (CLI runs, the two-device check, the notebooks' kernels): a computation compiled by one
+# simulator, trainer or process is loaded, not compiled again, by the next (measured: a 14 s
+# compile loads in 0.5 s; the C engine's controller, ~20 s of compiles, in ~1 s).
 # Fresh per session, so a run's time never depends on an earlier one's leftovers.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx_dlo_jax_cache_")
@@ -150,7 +151,9 @@ def field_run(tmp_path_factory):
 # a file with minutes of setup (MJX's compile of the full scene) taken last is the run's tail.
 # Only with --no-loadscope-reorder (the Makefile passes it): by default pytest-xdist >= 3.5
 # reorders whole files by their number of tests, which put test_mjx.py (one test, the longest
-# file) last. The rest keep their alphabetical order, which ends in short files.
+# file) last. The rest keep their alphabetical order, which ends in short files; the notebooks
+# (test_notebooks.py, test_notebooks_sim.py) sit in the middle, where the C engine's compiles are
+# already in the session's cache.
 _FIRST = ("test_mjx.py", "test_active.py", "test_preset.py", "test_training.py")
 
 
