@@ -187,24 +187,25 @@ def prepare(designs: list[Design], base: Probe = PROBE, space: Space = SPACE) ->
             fault = f"grasp vertex {d.grasp_vertex} outside the space"
         elif mode.probe.t_drag[1] > base.duration - space.min_hold + 1e-9:
             fault = "the drag ends too late"
+        # The plan without its start posture, which the batched reach below solves.
+        plan = probes.plan(mode, probe=base, q0=np.zeros(7, np.float32))
+        if not fault and np.abs(plan["actions"][:, 1:]).max() > MAX_STEP:
+            fault = "faster than the controller's per-step limit"
         grasp = probes.rest_vertex(mode.grasp_vertex)
         pivot = probes.rest_vertex(0) if mode.pinned else None
-        actions = np.asarray(probes.scripted_actions(grasp, mode.probe, SCENE, pivot, mode.heading), np.float32)
-        if not fault and np.abs(actions[:, 1:]).max() > MAX_STEP:
-            fault = "faster than the controller's per-step limit"
         when = np.r_[0.0, mode.probe.t_lift[1], np.linspace(*mode.probe.t_drag, 5)[1:]]
-        checked.append((mode, actions, fault, len(targets), when))
+        checked.append((plan, fault, len(targets), when))
         targets += [np.asarray(probes.tcp_path(t, grasp, mode.probe, pivot, mode.heading), np.float32) for t in when]
     q, ok = reach(np.array(targets))
     out = []
-    for mode, actions, fault, first, when in checked:
+    for plan, fault, first, when in checked:
         missed = [t for t, good in zip(when, ok[first:first + len(when)], strict=True) if not good]
         if not fault and missed:
             fault = f"out of the Panda's reach at t = {missed[0]:.2f} s"
         if fault:
             out.append((None, fault))
             continue
-        out.append((probes.plan(mode, probe=base, q0=q[first]), ""))
+        out.append((plan | {"q0": q[first]}, ""))  # t = 0 of the path is the start TCP
     return out
 
 
@@ -568,7 +569,7 @@ def command(args) -> dict:
     config = SearchConfig(rounds=args.rounds, candidates=args.candidates, phis=args.phis, final_phis=args.final_phis,
                           finalists=args.finalists, sigma=args.sigma_mm * 1e-3, h=args.h, seed=args.seed,
                           probe=args.probe)
-    kind = "native" if args.engine == "native" else args.engine
+    kind = args.engine
     if kind == "auto":
         from mjx_dlo.sim import resolve_impl
 
