@@ -11,7 +11,11 @@
               estimator update, PPO update, data movement, other; the step's named scopes,
               read through the HLO's op_name metadata), device busy time against wall time
               (the gap is host overhead);
-  host sync   the compiled step's HLO searched for host callbacks, infeed/outfeed, send/recv.
+  host sync   the compiled step's HLO searched for host callbacks, infeed/outfeed, send/recv;
+  parts       the step's parts (`Trainer._rollout`, `_score`, `_learn_estimator`,
+              `_learn_agent`, which `_iteration` composes) each compiled and timed alone:
+              wall seconds per iteration of each, without a trace (a traced iteration
+              launches millions of kernels, whose trace may not fit a 10-minute call).
 
 Writes OUT/profile.json (updated after each stage, so a run cut short keeps what it has),
 OUT/step.hlo.txt.gz, and prints a markdown summary. The learner is a fresh one (untrained
@@ -54,7 +58,7 @@ def _envs_list(text: str) -> tuple[int, ...]:
     return tuple(sorted(set(values)))
 
 
-STAGES = ("memory", "time", "trace")
+STAGES = ("memory", "time", "trace", "parts")
 
 
 def _stages(text: str) -> tuple[str, ...]:
@@ -62,9 +66,20 @@ def _stages(text: str) -> tuple[str, ...]:
     unknown = [s for s in stages if s not in STAGES]
     if unknown or not stages:
         raise argparse.ArgumentTypeError(f"unknown stage {', '.join(unknown) or text!r}: choose from {','.join(STAGES)}")
-    if "trace" in stages and "time" not in stages:
+    if "trace" in stages and "time" not in stages:  # (parts needs neither)
         stages += ("time",)
     return stages
+
+
+PARTS = ("rollout", "score", "estimator", "ppo")
+
+
+def _parts(text: str) -> tuple[str, ...]:
+    parts = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [s for s in parts if s not in PARTS]
+    if unknown or not parts:
+        raise argparse.ArgumentTypeError(f"unknown part {', '.join(unknown) or text!r}: choose from {','.join(PARTS)}")
+    return parts
 
 
 def parser() -> argparse.ArgumentParser:
@@ -84,6 +99,9 @@ def parser() -> argparse.ArgumentParser:
                    help="replay buffer [episodes] (a batch larger than it gets a buffer of its size)")
     p.add_argument("--stages", type=_stages, default=STAGES,
                    help=f"which of {','.join(STAGES)} to run (default all; time is needed by trace)")
+    p.add_argument("--parts", type=_parts, default=PARTS,
+                   help=f"which parts the parts stage times (default all: {','.join(PARTS)}; score and estimator "
+                        "need a rollout's episodes, so it runs first whenever they are asked)")
     p.add_argument("--seed", type=int, default=0)
     return p
 
@@ -249,6 +267,9 @@ def run(args, env_for=None) -> dict:
                                                                buffer_bytes / main.config.buffer,
                                                                math.lcm(per_update, len(devices)))}
     _write_json(path, report)
+    if "parts" in args.stages:
+        report["parts"] = time_parts(main, args.seed, say, lambda: _write_json(path, report), report, args.parts)
+        _write_json(path, report)
     if "time" not in args.stages:
         return report
 
@@ -314,6 +335,68 @@ def run(args, env_for=None) -> dict:
     return report
 
 
+def time_parts(trainer, seed: int, say, save, report: dict, which: tuple[str, ...] = PARTS) -> dict:
+    """Each part of the step compiled alone and run twice on the same inputs (the second run
+    timed; the first pays one-time costs such as loading CUDA modules): wall seconds of
+    one iteration's rollout (physics and policy), scoring (estimator inference, rewards),
+    estimator learning (replay and its minibatch steps) and PPO learning (every update
+    of the iteration, observation statistics). Results land in report["parts"] as they come.
+    The parts after the rollout read its episodes: without the rollout they get zeros of its
+    shapes (every episode valid), and scoring runs, untimed, when a learning part needs it."""
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    from mjx_dlo.active import AXIS
+
+    learner = trainer.place(trainer.init(jax.random.key(seed)))
+    spec = trainer._spec(learner)
+    key = jax.random.key_data(jax.random.key(seed + 1))
+    dev_key = trainer._device_key
+    fns = {
+        "rollout": (trainer.collect, lambda: (learner.agent, learner.normaliser, key, jnp.float32(1.0),
+                                               jnp.asarray(False))),
+        "score": (trainer._sharded(lambda lr, ep: trainer._score(lr, ep)[:2], (spec, P(AXIS)), (P(AXIS), P(AXIS))),
+                  lambda: (learner, parts["ep"])),
+        "estimator": (trainer._sharded(lambda lr, traj, ep, k: trainer._learn_estimator(lr, traj, ep, dev_key(k)),
+                                       (spec, P(AXIS), P(AXIS), P()), (spec, P())),
+                      lambda: (learner, parts["traj"], parts["ep"], key)),
+        "ppo": (trainer._sharded(lambda lr, ep, reward, k: trainer._learn_agent(lr, ep, reward, dev_key(k)),
+                                 (spec, P(AXIS), P(AXIS), P()), (spec, P())),
+                lambda: (learner, parts["ep"], parts["reward"], key)),
+    }
+    parts, rows = {}, report.setdefault("parts", {})
+    if "rollout" not in which:  # episodes of the right shapes, without physics
+        shapes = jax.eval_shape(trainer.collect, *fns["rollout"][1]())
+        sharding = NamedSharding(trainer.mesh, P(AXIS))
+        parts["ep"] = {k: jax.device_put(jnp.ones(v.shape, v.dtype) if k == "valid" else jnp.zeros(v.shape, v.dtype),
+                                         sharding) for k, v in shapes.items()}
+    for name, (fn, inputs) in fns.items():
+        timed = name in which
+        if not timed and not (name == "score" and {"estimator", "ppo"} & set(which)):
+            continue
+        args = inputs()
+        t0 = time.perf_counter()
+        compiled = fn.lower(*args).compile()
+        row = {"compile_s": time.perf_counter() - t0}
+        for run in ("first_s", "seconds") if timed else ("first_s",):
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(compiled(*args))
+            row[run] = time.perf_counter() - t0
+        if name == "rollout":
+            parts["ep"] = out
+        elif name == "score":
+            parts["reward"], parts["traj"] = out
+        if timed:
+            rows[name] = row
+            say(f"part {name}: {json.dumps(row)}")
+            save()
+        del compiled, out
+    rows["sum_seconds"] = sum(r["seconds"] for r in rows.values() if isinstance(r, dict))
+    return rows
+
+
 def markdown(report: dict) -> str:
     lines = [f"## Training step: {report['envs']} envs, impl {report['impl']}, {report['devices']} x "
              f"{report['device_kind']}", ""]
@@ -333,6 +416,13 @@ def markdown(report: dict) -> str:
         if tr["scoped_fraction"] < 0.5:
             lines += ["", "few events carry a scope; top instructions:", "", "| hlo_op | opcode | s |", "|---|---|---:|"]
             lines += [f"| {o['hlo_op']} | {o['opcode']} | {o['seconds']:.4f} |" for o in tr["top_ops"]]
+        lines.append("")
+    parts = report.get("parts")
+    if parts:
+        total = parts.get("sum_seconds") or sum(r["seconds"] for r in parts.values() if isinstance(r, dict))
+        lines += ["| part (compiled alone) | s / iteration | % of the parts' sum | compile s |", "|---|---:|---:|---:|"]
+        lines += [f"| {k} | {r['seconds']:.3f} | {100 * r['seconds'] / total:.1f} | {r['compile_s']:.1f} |"
+                  for k, r in parts.items() if isinstance(r, dict)]
         lines.append("")
     if "host_sync" in report:
         sync = report["host_sync"]

@@ -319,17 +319,14 @@ class Trainer:
         return jax.random.fold_in(jax.random.wrap_key_data(key), jax.lax.axis_index(AXIS))
 
     # -- phase 3: the whole training step ------------------------------------------------------
-    def _iteration(self, learner: Learner):
+    # Its parts are methods of their own so that benchmarks/profile_step.py can compile and
+    # time each alone (the `parts` stage); `_iteration` is nothing but their composition.
+    def _score(self, learner: Learner, ep: dict):
+        """Eq. (2) with the current estimator: rewards (E, T) (0 for a failed episode), the
+        trajectories (E, T + 1, obs + action) and the step's metrics of the episodes."""
         cfg = self.config
-        key, next_key = jax.random.split(jax.random.wrap_key_data(learner.key))  # replicated
-        k_roll, k_est, k_ppo = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)), 3)
-        # Named scopes label the compiled ops by part of the step (benchmarks/profile_step.py
-        # reads them back from the HLO's op_name metadata); they change nothing else.
-        ep = self._rollout(learner.agent, learner.normaliser, k_roll, 1.0, False)  # physics, policy
         valid = ep["valid"].astype(jnp.float32)
         traj = trajectory(ep["obs"], ep["action"])
-
-        # Eq. (2) with the current estimator, then the estimator learns from the new episodes.
         with jax.named_scope("estimator_inference"):
             phi_pred = self._estimate(learner, traj)
         with jax.named_scope("rewards"):
@@ -342,14 +339,21 @@ class Trainer:
                        **{k: _weighted(v, valid) for k, v in parts.items()},
                        "action_std": _weighted(jnp.mean(ep["std"], axis=(1, 2)), valid),
                        "faults": jax.lax.psum(jnp.sum(1.0 - valid), AXIS)}
+        return reward, traj, metrics
+
+    def _learn_estimator(self, learner: Learner, traj: jax.Array, ep: dict, key):
+        """The new episodes into the replay buffer, then the iteration's estimator steps."""
         with jax.named_scope("replay"):
             learner = learner.replace(buffer=replay.add(learner.buffer, traj, ep["phi"], ep["valid"]))
         with jax.named_scope("estimator_update"):  # its buffer samples are scoped "replay"
-            learner, metrics["estimator_loss"] = self._estimator_steps(learner, k_est, cfg.estimator_steps)
+            return self._estimator_steps(learner, key, self.config.estimator_steps)
 
-        # PPO: one update per group, under the observation statistics the episodes were
-        # collected with (so that an update starts at ratio 1); the statistics take in the
-        # new episodes afterwards.
+    def _learn_agent(self, learner: Learner, ep: dict, reward: jax.Array, key):
+        """PPO: one update per group, under the observation statistics the episodes were
+        collected with (so that an update starts at ratio 1); the statistics take in the new
+        episodes afterwards. Returns the learner's new agent, its optimiser and statistics."""
+        cfg = self.config
+        valid = ep["valid"].astype(jnp.float32)
         with jax.named_scope("ppo_update"):  # GAE, losses, optimiser, observation statistics
             normaliser = learner.normaliser
             groups = cfg.updates_per_iteration
@@ -368,15 +372,26 @@ class Trainer:
                 return (agent, opt, key), m
 
             fields = (batch.obs, batch.raw_action, batch.log_prob, batch.reward, batch.weight)
-            (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, k_ppo),
+            (agent, agent_opt, _), ppo_metrics = jax.lax.scan(one_update, (learner.agent, learner.agent_opt, key),
                                                               fields)
-            metrics.update(jax.tree.map(jnp.mean, ppo_metrics))
             steps_valid = jnp.broadcast_to(valid[:, None], ep["obs"].shape[:2])
             normaliser = running_statistics.update(normaliser, ep["obs"], weights=steps_valid, pmap_axis_name=AXIS,
                                                    std_min_value=cfg.obs_std_floor)
-        learner = learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser,
-                                  key=jax.random.key_data(next_key), iteration=learner.iteration + 1,
-                                  episodes=learner.episodes + cfg.envs)
+        return learner.replace(agent=agent, agent_opt=agent_opt, normaliser=normaliser), \
+            jax.tree.map(jnp.mean, ppo_metrics)
+
+    def _iteration(self, learner: Learner):
+        key, next_key = jax.random.split(jax.random.wrap_key_data(learner.key))  # replicated
+        k_roll, k_est, k_ppo = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)), 3)
+        # Named scopes label the compiled ops by part of the step (benchmarks/profile_step.py
+        # reads them back from the HLO's op_name metadata); they change nothing else.
+        ep = self._rollout(learner.agent, learner.normaliser, k_roll, 1.0, False)  # physics, policy
+        reward, traj, metrics = self._score(learner, ep)
+        learner, metrics["estimator_loss"] = self._learn_estimator(learner, traj, ep, k_est)
+        learner, ppo_metrics = self._learn_agent(learner, ep, reward, k_ppo)
+        metrics.update(ppo_metrics)
+        learner = learner.replace(key=jax.random.key_data(next_key), iteration=learner.iteration + 1,
+                                  episodes=learner.episodes + self.config.envs)
         return learner, metrics
 
     @functools.cached_property

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, phi_from_stiffness
+from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, Scene, phi_from_stiffness
 from mjx_dlo.errors import InputError
 from mjx_dlo.rod import INTEGRATIONS as BENDING
 
@@ -393,8 +393,10 @@ def bench(args) -> dict:
     return {"runs": runs}
 
 
-def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int) -> dict:
-    """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script."""
+def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
+                  base: Scene = SCENE) -> dict:
+    """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
+    gives every scene field but the bending integration and the time step."""
     import dataclasses
 
     import jax
@@ -403,7 +405,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     from mjx_dlo import probes
     from mjx_dlo.sim import Simulator
 
-    scene = dataclasses.replace(SCENE, timestep=timestep, bending_integration=bending)
+    scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending)
     sim = Simulator(impl=impl, scene=scene, nworld=envs)
     plan = probes.plan(mode, scene=scene, probe=PROBE)
     steps = max(1, int(round(seconds * scene.control_hz)))

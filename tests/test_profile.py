@@ -5,6 +5,7 @@ No physics: synthetic traces and tiny jitted functions."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 
 import jax
@@ -168,3 +169,32 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv):
     code = _profile_step().main([a.replace("{tmp}", str(tmp_path)) for a in argv])
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert code == 2 and len(err) == 1 and err[0].startswith("error: "), err
+
+
+def test_parts_stage_times_each_part_of_the_step(tmp_path):
+    """`--stages parts` on the surrogate environment: each part compiled and timed alone,
+    the report and its markdown written; the parts are the step's own methods."""
+    from surrogate import SurrogateProbe
+
+    step = _profile_step()
+    code = step.main(["--envs", "8", "--stages", "parts", "--out", str(tmp_path), "--buffer", "16"],
+                     env_for=lambda n: SurrogateProbe())
+    assert code == 0
+    with open(tmp_path / "profile.json") as f:
+        parts = json.load(f)["parts"]
+    for name in ("rollout", "score", "estimator", "ppo"):
+        assert parts[name]["seconds"] > 0 and parts[name]["compile_s"] > 0, parts
+    assert parts["sum_seconds"] == pytest.approx(sum(parts[n]["seconds"] for n in ("rollout", "score", "estimator", "ppo")))
+    assert "| ppo |" in step.markdown({"envs": 8, "impl": "x", "devices": 1, "device_kind": "cpu", "parts": parts})
+
+
+def test_parts_without_the_rollout_run_on_episodes_of_its_shapes(tmp_path):
+    from surrogate import SurrogateProbe
+
+    step = _profile_step()
+    assert step.main(["--envs", "8", "--stages", "parts", "--parts", "ppo", "--out", str(tmp_path), "--buffer", "16"],
+                     env_for=lambda n: SurrogateProbe()) == 0
+    with open(tmp_path / "profile.json") as f:
+        parts = json.load(f)["parts"]
+    assert set(parts) == {"ppo", "sum_seconds"} and parts["ppo"]["seconds"] > 0
+    assert step.main(["--envs", "8", "--stages", "parts", "--parts", "ppo,x", "--out", str(tmp_path)]) == 2

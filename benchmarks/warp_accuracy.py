@@ -1,0 +1,145 @@
+"""The time step and solver settings measured in MJX itself (issue 5): scripted episodes of
+every mode at E = 1e4 / 1e5 / 1e6 simulated by MJX (warp on the GPU) at a trial setting, and
+their node error against the C engine's explicit 0.25 ms reference (`mjx_dlo.timestep`), the
+same measure as `benchmarks/timestep_accuracy.py` (which runs the trial setting in C too).
+
+    python benchmarks/warp_accuracy.py run OUT [--settings NAME,...] [--impl warp] [--bench-envs N]
+    python benchmarks/warp_accuracy.py compare OUT        # on any machine with MuJoCo's C engine
+
+`run` (the GPU) writes OUT/NAME.npz per setting (the 9 episodes' arrays) and appends a JSON
+line per setting to OUT/runs.jsonl (wall time of the 8 s batch; with --bench-envs the physics
+throughput of that setting, `mjx_dlo.cli.bench_physics`, over Mode 1's first simulated
+second). `compare` computes the references (cached, ~1 min each on one CPU core) and writes
+OUT/accuracy.jsonl (a row per setting, mode and E) and OUT/accuracy.md (worst and mean node
+error, worst slip per setting, beside the throughput). A setting's reference has the
+setting's finger contact (a fixed finger time constant is physics, not numerics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from mjx_dlo import timestep  # noqa: E402
+from mjx_dlo.timestep import Setting  # noqa: E402
+
+MODES = (1, 2, 3)
+STIFFNESS = (1e4, 1e5, 1e6)
+FINGER_8MS = (0.008, 1.0)
+SETTINGS = {
+    "explicit_1ms": Setting(1e-3, "explicit"),
+    "explicit_1ms_finger8": Setting(1e-3, "explicit", finger_solref=FINGER_8MS),
+    "implicit_2ms_finger8": Setting(2e-3, "implicit", finger_solref=FINGER_8MS),
+    "implicit_2ms_finger8_it16": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, iterations=16),
+    "implicit_2ms_finger8_tol1e-4": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, tolerance=1e-4),
+    "implicit_2.5ms_finger8": Setting(2.5e-3, "implicit", finger_solref=FINGER_8MS),
+}
+"""Named trial settings (the scene's values where a field is not given)."""
+
+
+def _plans(scene) -> dict[str, np.ndarray]:
+    """One plan per episode: modes x stiffnesses, mode-major."""
+    from mjx_dlo import probes
+
+    plans = [probes.plan(m, scene=scene) for m in MODES for _ in STIFFNESS]
+    return {k: np.stack([p[k] for p in plans]) for k in plans[0]}
+
+
+def run(out: str, names: list[str], impl: str, bench_envs: int | None) -> None:
+    import jax
+
+    from mjx_dlo.cli import bench_physics
+    from mjx_dlo.sim import Simulator
+
+    os.makedirs(out, exist_ok=True)
+    done = _runs(out) if os.path.exists(os.path.join(out, "runs.jsonl")) else {}
+    for name in names:
+        if name in done:  # a rerun (the device's 10-minute calls) continues
+            continue
+        setting = SETTINGS[name]
+        scene = setting.scene()
+        stiffness = np.array([e for _ in MODES for e in STIFFNESS], np.float32)
+        sim = Simulator(impl=impl, scene=scene, nworld=len(stiffness))
+        t0 = time.perf_counter()
+        ep = sim.rollout(stiffness, **_plans(scene))
+        wall = time.perf_counter() - t0
+        np.savez(os.path.join(out, f"{name}.npz"), stiffness=stiffness, **ep)
+        row = {"setting": name, **setting.label(), "impl": sim.impl, "device": str(jax.devices()[0]),
+               "batch_wall_s": wall, "finite": bool(np.isfinite(ep["features"]).all())}
+        if bench_envs:
+            row["bench"] = bench_physics(bench_envs, impl, setting.integration, setting.timestep, 1.0, 1, base=scene)
+        print(json.dumps(row), flush=True)
+        with open(os.path.join(out, "runs.jsonl"), "a") as f:
+            f.write(json.dumps(row) + "\n")
+        del sim
+
+
+def _runs(out: str) -> dict[str, dict]:
+    runs = {}
+    with open(os.path.join(out, "runs.jsonl")) as f:
+        for line in f:
+            if line.strip():
+                row = json.loads(line)
+                runs[row["setting"]] = row  # the last run of a setting counts
+    return runs
+
+
+def compare(out: str) -> list[dict]:
+    runs = _runs(out)
+    rows = []
+    for name, run_row in runs.items():
+        setting = SETTINGS[name]
+        ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref)
+        with np.load(os.path.join(out, f"{name}.npz")) as f:
+            ep = {k: f[k] for k in f.files}
+        for b, (mode, e) in enumerate((m, e) for m in MODES for e in STIFFNESS):
+            ref = timestep.reference(mode, e, ref_setting)
+            one = {k: ep[k][b] for k in ("nodes0", "features", "state")}
+            rows.append({"setting": name, "mode": mode, "stiffness": e} | timestep.compare(one, ref, mode))
+    with open(os.path.join(out, "accuracy.jsonl"), "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
+    lines = ["| setting | impl | worst max node error [mm] | mean [mm] | worst slip [mm] | env-steps/s | "
+             "simulated s per wall s | envs |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for name, run_row in runs.items():
+        mine = [r for r in rows if r["setting"] == name]
+        bench = run_row.get("bench") or {}
+        speed = (f"{bench['env_steps_per_s'] / 1e3:.0f}k | {bench['simulated_s_per_wall_s']:.0f} | {bench['envs']}"
+                 if bench else "- | - | -")
+        lines.append(f"| {name} | {run_row['impl']} | {max(r['max_mm'] for r in mine):.2f} | "
+                     f"{np.mean([r['mean_mm'] for r in mine]):.3f} | {max(r['slip_mm'] for r in mine):.2f} | {speed} |")
+    text = "\n".join(lines) + "\n"
+    with open(os.path.join(out, "accuracy.md"), "w") as f:
+        f.write(text)
+    print(text)
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=("run", "compare"))
+    p.add_argument("out")
+    p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
+    p.add_argument("--impl", default="warp", choices=("auto", "jax", "warp"))
+    p.add_argument("--bench-envs", type=int, help="also time each setting's physics at this many envs")
+    args = p.parse_args(argv)
+    names = [s for s in args.settings.split(",") if s]
+    unknown = [s for s in names if s not in SETTINGS]
+    if unknown:
+        print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
+        return 2
+    if args.what == "run":
+        run(args.out, names, args.impl, args.bench_envs)
+    else:
+        compare(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
