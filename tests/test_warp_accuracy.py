@@ -1,0 +1,57 @@
+"""benchmarks/warp_accuracy.py's bookkeeping (the physics runs on the GPU): a setting's
+episodes against a reference, the table, resuming, one-line errors."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import numpy as np
+import pytest
+
+
+def _module():
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "warp_accuracy.py")
+    spec = importlib.util.spec_from_file_location("warp_accuracy", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch):
+    acc = _module()
+    from conftest import synthetic_rollout
+
+    eps = [synthetic_rollout(m)(np.array([e])) for m in acc.MODES for e in acc.STIFFNESS]
+    batch = {k: np.concatenate([ep[k] for ep in eps]) for k in ("nodes0", "features", "state")}
+    shifted = dict(batch, features=batch["features"] + 2e-3)  # every node 2 mm * sqrt(3) off
+    for name, ep in (("explicit_1ms", batch), ("implicit_2ms_finger8", shifted)):
+        np.savez(tmp_path / f"{name}.npz", **ep)
+    runs = [{"setting": "explicit_1ms", "impl": "warp"},
+            {"setting": "implicit_2ms_finger8", "impl": "warp",
+             "bench": {"env_steps_per_s": 6.9e5, "simulated_s_per_wall_s": 1378.0, "envs": 16384}}]
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in runs))
+    asked = []
+
+    def reference(mode, stiffness, setting):
+        asked.append((mode, stiffness, setting.finger_solref))
+        b = acc.MODES.index(mode) * len(acc.STIFFNESS) + acc.STIFFNESS.index(stiffness)
+        return {k: v[b] for k, v in batch.items()}
+
+    monkeypatch.setattr(acc.timestep, "reference", reference)
+    rows = acc.compare(str(tmp_path))
+    assert len(rows) == 18 and len(asked) == 18
+    assert {f for *_, f in asked} == {None, acc.FINGER_8MS}  # each setting against its own finger contact
+    exact = [r for r in rows if r["setting"] == "explicit_1ms"]
+    off = [r for r in rows if r["setting"] == "implicit_2ms_finger8"]
+    assert max(r["max_mm"] for r in exact) == 0.0
+    assert all(r["max_mm"] == pytest.approx(2 * np.sqrt(3)) for r in off)
+    table = (tmp_path / "accuracy.md").read_text()
+    assert "| implicit_2ms_finger8 | warp | 3.46 |" in table and "| 1378 | 16384 |" in table
+
+
+def test_unknown_setting_is_one_line_and_exit_2(capsys):
+    assert _module().main(["run", "/tmp/x", "--settings", "explicit_1ms,nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: unknown setting nope")
