@@ -3,7 +3,7 @@
 #   bash benchmarks/gpu_issue5.sh parts ENVS [PARTS]    the training step's parts timed alone
 #   bash benchmarks/gpu_issue5.sh graphs ENVS [PARTS]   the same with XLA's while loops and
 #                                                       conditionals in CUDA graphs (command buffers)
-#   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS]
+#   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
 # after a timeout.
@@ -23,7 +23,7 @@ case "$1" in
     rc=${PIPESTATUS[0]} ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
-      ${3:+--bench-envs "$3"} 2>&1 | tee "$root/accuracy.log" | grep -v "iterations limit" | tail -20
+      ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20
     rc=${PIPESTATUS[0]}
     echo "iteration-limit warnings: $(grep -c 'iterations limit' "$root/accuracy.log")" ;;
   *) echo "unknown stage $1"; exit 2 ;;

@@ -52,7 +52,7 @@ def _plans(scene) -> dict[str, np.ndarray]:
     return {k: np.stack([p[k] for p in plans]) for k in plans[0]}
 
 
-def run(out: str, names: list[str], impl: str, bench_envs: int | None) -> None:
+def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: int | None = None) -> None:
     import jax
 
     from mjx_dlo.cli import bench_physics
@@ -61,20 +61,22 @@ def run(out: str, names: list[str], impl: str, bench_envs: int | None) -> None:
     os.makedirs(out, exist_ok=True)
     done = _runs(out) if os.path.exists(os.path.join(out, "runs.jsonl")) else {}
     for name in names:
-        if name in done:  # a rerun (the device's 10-minute calls) continues
+        name_as = f"{name}@njmax{njmax}" if njmax else name
+        if name_as in done:  # a rerun (the device's 10-minute calls) continues
             continue
         setting = SETTINGS[name]
         scene = setting.scene()
         stiffness = np.array([e for _ in MODES for e in STIFFNESS], np.float32)
-        sim = Simulator(impl=impl, scene=scene, nworld=len(stiffness))
+        sim = Simulator(impl=impl, scene=scene, nworld=len(stiffness), njmax=njmax)
         t0 = time.perf_counter()
         ep = sim.rollout(stiffness, **_plans(scene))
         wall = time.perf_counter() - t0
-        np.savez(os.path.join(out, f"{name}.npz"), stiffness=stiffness, **ep)
-        row = {"setting": name, **setting.label(), "impl": sim.impl, "device": str(jax.devices()[0]),
+        np.savez(os.path.join(out, f"{name_as}.npz"), stiffness=stiffness, **ep)
+        row = {"setting": name_as, **setting.label(), "njmax": njmax, "impl": sim.impl, "device": str(jax.devices()[0]),
                "batch_wall_s": wall, "finite": bool(np.isfinite(ep["features"]).all())}
         if bench_envs:
-            row["bench"] = bench_physics(bench_envs, impl, setting.integration, setting.timestep, 1.0, 1, base=scene)
+            row["bench"] = bench_physics(bench_envs, impl, setting.integration, setting.timestep, 1.0, 1, base=scene,
+                                         njmax=njmax)
         print(json.dumps(row), flush=True)
         with open(os.path.join(out, "runs.jsonl"), "a") as f:
             f.write(json.dumps(row) + "\n")
@@ -95,7 +97,7 @@ def compare(out: str) -> list[dict]:
     runs = _runs(out)
     rows = []
     for name, run_row in runs.items():
-        setting = SETTINGS[name]
+        setting = SETTINGS[name.split("@")[0]]
         ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref)
         with np.load(os.path.join(out, f"{name}.npz")) as f:
             ep = {k: f[k] for k in f.files}
@@ -128,6 +130,8 @@ def main(argv=None) -> int:
     p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--impl", default="warp", choices=("auto", "jax", "warp"))
     p.add_argument("--bench-envs", type=int, help="also time each setting's physics at this many envs")
+    p.add_argument("--njmax", type=int, help="MuJoCo Warp's constraint rows per world (default: the simulator's bound); "
+                                            "runs are then named SETTING@njmaxN")
     args = p.parse_args(argv)
     names = [s for s in args.settings.split(",") if s]
     unknown = [s for s in names if s not in SETTINGS]
@@ -135,7 +139,7 @@ def main(argv=None) -> int:
         print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
         return 2
     if args.what == "run":
-        run(args.out, names, args.impl, args.bench_envs)
+        run(args.out, names, args.impl, args.bench_envs, args.njmax)
     else:
         compare(args.out)
     return 0

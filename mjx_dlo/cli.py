@@ -151,6 +151,8 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=_positive(float), default=1.0,
                        help="simulated seconds per environment to time (after one warm-up step)")
     bench.add_argument("--mode", type=_mode, default=2)
+    bench.add_argument("--njmax", type=_positive(int),
+                       help="MuJoCo Warp's constraint rows per world (default: the simulator's bound)")
     bench.add_argument("--training", action="store_true",
                        help="instead: active-perception training episodes/s end to end (a short run per --envs)")
     bench.add_argument("--iterations", type=_positive(int), default=2, help="--training: phase-3 iterations")
@@ -383,7 +385,7 @@ def bench(args) -> dict:
                    for b in args.bending for dt in args.timestep for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations) if args.training else \
-            bench_physics(**config, seconds=args.seconds, mode=args.mode)
+            bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
         line = json.dumps(result)
         print(line, flush=True)
         if args.out:
@@ -394,9 +396,10 @@ def bench(args) -> dict:
 
 
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
-                  base: Scene = SCENE) -> dict:
+                  base: Scene = SCENE, njmax: int | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
-    gives every scene field but the bending integration and the time step."""
+    gives every scene field but the bending integration and the time step; `njmax` MuJoCo
+    Warp's constraint rows per world (`Simulator`)."""
     import dataclasses
 
     import jax
@@ -406,7 +409,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     from mjx_dlo.sim import Simulator
 
     scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending)
-    sim = Simulator(impl=impl, scene=scene, nworld=envs)
+    sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax)
     plan = probes.plan(mode, scene=scene, probe=PROBE)
     steps = max(1, int(round(seconds * scene.control_hz)))
     stiffness = jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32)
@@ -430,6 +433,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep,
         "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
+        **({"njmax": njmax} if njmax else {}),
     }
 
 

@@ -59,7 +59,10 @@ class Simulator:
     """Physics of the Panda-and-cable scene, batched with vmap."""
 
     def __init__(self, impl: str = "auto", cable: Cable = CABLE, scene: Scene = SCENE,
-                 panda: Panda = PANDA, probe: Probe = PROBE, nworld: int | None = None):
+                 panda: Panda = PANDA, probe: Probe = PROBE, nworld: int | None = None,
+                 njmax: int | None = None):
+        """`njmax`: MuJoCo Warp's constraint rows per world (default `constraints_per_world`);
+        a bound below an episode's rows drops constraints, so it is a benchmark's knob."""
         self.cable, self.scene, self.panda, self.probe = cable, scene, panda, probe
         self.impl = resolve_impl(impl)
         self.mj_model = build_model(cable, scene, panda)
@@ -69,7 +72,7 @@ class Simulator:
         extra = {}
         if self.impl == "warp":
             # MuJoCo Warp allocates contacts for all worlds at once.
-            extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=self.constraints_per_world())
+            extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=njmax or self.constraints_per_world())
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
         self.rest_lengths = jnp.full(cable.segments, cable.segment_length)
