@@ -85,7 +85,7 @@ class Simulator:
         return 3 * self.cable.vertices
 
     def constraints_per_world(self) -> int:
-        return 6 * self.contacts_per_world() + self.mj_model.neq + 2 * self.mj_model.njnt
+        return constraint_rows_bound(self.mj_model, self.contacts_per_world())
 
     # -- reading the physics ---------------------------------------------------------------
     def vertices(self, data: mjx.Data) -> jax.Array:
@@ -225,6 +225,26 @@ class Simulator:
         Every mode shares the same compiled functions: the mode enters only as data.
         """
         return self.rollout(stiffness, **probes.plan(mode_number, self.cable, self.scene, self.probe))
+
+
+def constraint_rows_bound(model: mujoco.MjModel, contacts: int) -> int:
+    """The most constraint rows a world can hold: every equality's rows (connect 3, weld 6,
+    joint and tendon 1), one per dof or tendon with friction loss, one per limited joint or
+    tendon (only one side of a range can be active), and `contacts` contacts of the largest condim's rows (elliptic cones: condim;
+    pyramidal: 2 (condim - 1)). MuJoCo Warp sizes its constraint arrays and many of its
+    solver launches by this (njmax), so a loose bound costs memory and time.
+    The scene: 48 tendons + 4 joint equalities + 9 limited joints + 147 contacts x 3 = 502
+    (the episodes of modes 1-3 use at most 217, measured in C)."""
+    eq_rows = {int(mujoco.mjtEq.mjEQ_CONNECT): 3, int(mujoco.mjtEq.mjEQ_WELD): 6, int(mujoco.mjtEq.mjEQ_JOINT): 1,
+               int(mujoco.mjtEq.mjEQ_TENDON): 1}
+    unknown = set(int(t) for t in model.eq_type) - set(eq_rows)
+    if unknown:
+        raise ValueError(f"no row count for equality types {sorted(unknown)}")
+    condim = int(model.geom_condim.max()) if model.ngeom else 1
+    per_contact = condim if model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else max(1, 2 * (condim - 1))
+    limits = int(model.jnt_limited.sum()) + int(model.tendon_limited.sum())
+    friction = int((model.dof_frictionloss > 0).sum()) + int((model.tendon_frictionloss > 0).sum())
+    return sum(eq_rows[int(t)] for t in model.eq_type) + friction + limits + contacts * per_contact
 
 
 def other_vertex_forces(data, vertex_dofs):

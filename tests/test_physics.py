@@ -160,3 +160,29 @@ def test_stiffness_changes_every_mode(native_episodes, mode):
 def test_native_is_deterministic(native, native_episodes):
     again = native.run(2, E_HI)
     assert np.array_equal(again["features"], native_episodes(2, E_HI)["features"])
+
+
+def test_constraint_row_bound_holds_in_c_and_counts_each_kind():
+    """`sim.constraint_rows_bound` (MuJoCo Warp's njmax): the scene's count by kind, and never
+    below what C MuJoCo's episodes use (a short Mode 1 episode: pin, grasp, drag)."""
+    from mjx_dlo.config import SHORT_PROBE
+    from mjx_dlo.native import NativeSimulator
+    from mjx_dlo.sim import constraint_rows_bound
+
+    native = NativeSimulator(probe=SHORT_PROBE)
+    model = native.mj_model
+    contacts = 3 * CABLE.vertices
+    assert constraint_rows_bound(model, contacts) == 48 + 4 + 9 + 3 * contacts  # tendons, joint eqs, limits, contacts
+    used = []
+    step = native.physics_step
+
+    def counted(data, stiffness):
+        step(data, stiffness)
+        used.append(int(data.nefc))
+
+    native.physics_step = counted
+    native.run(1, E_HI)
+    assert 0 < max(used) <= constraint_rows_bound(model, contacts)
+    pyramidal = scene.build_model(CABLE, SCENE)
+    pyramidal.opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    assert constraint_rows_bound(pyramidal, contacts) == 48 + 4 + 9 + 4 * contacts
