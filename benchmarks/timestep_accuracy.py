@@ -4,7 +4,7 @@ and wall time per 8 s episode, for every mode and E in {1e4, 1e5, 1e6}.
 
     python benchmarks/timestep_accuracy.py OUT_DIR [--dts 0.5,1,2,2.5,4] [--integrations explicit,implicit]
         [--modes 1,2,3] [--stiffness 1e4,1e5,1e6] [--hessian exact] [--finger-solref-2dt]
-        [--iterations N] [--ls-iterations N] [--tolerance X] [--tag NAME]
+        [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--tag NAME]
     python benchmarks/timestep_accuracy.py OUT_DIR --plot     # figure and summary from rows.jsonl
 
 Every measured row is appended to OUT_DIR/rows.jsonl as it comes (a rerun skips rows already
@@ -30,7 +30,7 @@ def _floats(text):
 
 def _row_key(row: dict) -> str:
     keys = ("tag", "mode", "stiffness", "timestep", "integration", "hessian", "theta", "gamma", "lagged", "finger_solref", "iterations",
-            "ls_iterations", "tolerance")
+            "ls_iterations", "tolerance", "cone")
     return json.dumps([row.get(k) for k in keys], default=str)
 
 
@@ -53,7 +53,7 @@ def run(args) -> None:
                     setting = timestep.Setting(
                         dt, integration, args.hessian, theta=args.theta, gamma=args.gamma, lagged=args.lagged,
                         finger_solref=finger, iterations=args.iterations, ls_iterations=args.ls_iterations,
-                        tolerance=args.tolerance,
+                        tolerance=args.tolerance, cone=args.cone,
                     )
                     probe_row = setting.label() | {"mode": mode, "stiffness": e, "tag": args.tag}
                     if _row_key(probe_row) in done:
@@ -184,6 +184,7 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--tolerance", type=float)
+    p.add_argument("--cone", choices=("elliptic", "pyramidal"))
     p.add_argument("--tag", default="main", help="a name for this group of rows")
     p.add_argument("--plot", action="store_true")
     p.add_argument("--spectrum", action="store_true",

@@ -152,6 +152,10 @@ class Scene:
     impratio: float = 10.0
     """Ratio of frictional to normal impedance (elliptic cones): > 1 makes friction
     stiffer, which is what a friction grasp needs."""
+    cone: str = "elliptic"
+    """Friction cone of the contacts: "elliptic" (one row per contact dimension) or "pyramidal"
+    (2 (condim - 1) rows). Elliptic, with impratio, is what holds the friction grasp; the
+    pyramidal cone is measured beside it (benchmarks/timestep_accuracy.py --cone)."""
     iterations: int = 8
     """Constraint solver iterations (Newton)."""
     ls_iterations: int = 20

@@ -163,7 +163,10 @@ def _set_options(spec: mujoco.MjSpec, scene: Scene) -> None:
     opt = spec.option
     opt.timestep = scene.timestep
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    cones = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+    if scene.cone not in cones:
+        raise ValueError(f"cone {scene.cone!r}: choose from {', '.join(cones)}")
+    opt.cone = cones[scene.cone]
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     opt.impratio = scene.impratio
     opt.iterations = scene.iterations
