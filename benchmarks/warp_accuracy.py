@@ -44,15 +44,17 @@ SETTINGS = {
 """Named trial settings (the scene's values where a field is not given)."""
 
 
-def _plans(scene) -> dict[str, np.ndarray]:
-    """One plan per episode: modes x stiffnesses, mode-major."""
+def _plans(scene, modes) -> dict[str, np.ndarray]:
+    """One plan per episode, of the given modes."""
     from mjx_dlo import probes
 
-    plans = [probes.plan(m, scene=scene) for m in MODES for _ in STIFFNESS]
+    plans = [probes.plan(m, scene=scene) for m in modes]
     return {k: np.stack([p[k] for p in plans]) for k in plans[0]}
 
 
-def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: int | None = None) -> None:
+def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: int | None = None,
+        modes=MODES, stiffness=STIFFNESS) -> None:
+    """Every setting's episodes: each of `modes` at each of `stiffness` [Pa], one batch."""
     import jax
 
     from mjx_dlo.cli import bench_physics
@@ -66,12 +68,14 @@ def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: in
             continue
         setting = SETTINGS[name]
         scene = setting.scene()
-        stiffness = np.array([e for _ in MODES for e in STIFFNESS], np.float32)
-        sim = Simulator(impl=impl, scene=scene, nworld=len(stiffness), njmax=njmax)
+        batch_modes = np.array([m for m in modes for _ in stiffness])
+        batch_e = np.array([e for _ in modes for e in stiffness], np.float32)
+        sim = Simulator(impl=impl, scene=scene, nworld=len(batch_e), njmax=njmax)
         t0 = time.perf_counter()
-        ep = sim.rollout(stiffness, **_plans(scene))
+        ep = sim.rollout(batch_e, **_plans(scene, batch_modes))
         wall = time.perf_counter() - t0
-        np.savez(os.path.join(out, f"{name_as}.npz"), stiffness=stiffness, **ep)
+        np.savez(os.path.join(out, f"{name_as}.npz"), stiffness=np.array([e for _ in modes for e in stiffness]),
+                 modes=batch_modes, **ep)
         row = {"setting": name_as, **setting.label(), "njmax": njmax, "impl": sim.impl, "device": str(jax.devices()[0]),
                "batch_wall_s": wall, "finite": bool(np.isfinite(ep["features"]).all())}
         if bench_envs:
@@ -101,7 +105,7 @@ def compare(out: str) -> list[dict]:
         ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref)
         with np.load(os.path.join(out, f"{name}.npz")) as f:
             ep = {k: f[k] for k in f.files}
-        for b, (mode, e) in enumerate((m, e) for m in MODES for e in STIFFNESS):
+        for b, (mode, e) in enumerate(zip(ep["modes"].tolist(), ep["stiffness"].tolist())):
             ref = timestep.reference(mode, e, ref_setting)
             one = {k: ep[k][b] for k in ("nodes0", "features", "state")}
             rows.append({"setting": name, "mode": mode, "stiffness": e} | timestep.compare(one, ref, mode))
@@ -129,6 +133,8 @@ def main(argv=None) -> int:
     p.add_argument("out")
     p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--impl", default="warp", choices=("auto", "jax", "warp"))
+    p.add_argument("--modes", default="1,2,3", help="modes of the batch (each at every --stiffness)")
+    p.add_argument("--stiffness", default="1e4,1e5,1e6", help="E [Pa] of the batch")
     p.add_argument("--bench-envs", type=int, help="also time each setting's physics at this many envs")
     p.add_argument("--njmax", type=int, help="MuJoCo Warp's constraint rows per world (default: the simulator's bound); "
                                             "runs are then named SETTING@njmaxN")
@@ -139,7 +145,8 @@ def main(argv=None) -> int:
         print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
         return 2
     if args.what == "run":
-        run(args.out, names, args.impl, args.bench_envs, args.njmax)
+        run(args.out, names, args.impl, args.bench_envs, args.njmax,
+            tuple(int(m) for m in args.modes.split(",")), tuple(float(e) for e in args.stiffness.split(",")))
     else:
         compare(args.out)
     return 0

@@ -25,6 +25,8 @@ def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch)
 
     eps = [synthetic_rollout(m)(np.array([e])) for m in acc.MODES for e in acc.STIFFNESS]
     batch = {k: np.concatenate([ep[k] for ep in eps]) for k in ("nodes0", "features", "state")}
+    batch["modes"] = np.array([m for m in acc.MODES for _ in acc.STIFFNESS])
+    batch["stiffness"] = np.array([e for _ in acc.MODES for e in acc.STIFFNESS])
     shifted = dict(batch, features=batch["features"] + 2e-3)  # every node 2 mm * sqrt(3) off
     for name, ep in (("explicit_1ms", batch), ("implicit_2ms_finger8", shifted)):
         np.savez(tmp_path / f"{name}.npz", **ep)
