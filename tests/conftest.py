@@ -76,6 +76,17 @@ def mjx_short(short_plan):
     return sim, sim.rollout(np.array([E_LO, E_HI]), **short_plan)
 
 
+def benchmark_script(name: str):
+    """benchmarks/NAME.py imported as a module (the scripts are not a package)."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # -- datasets without physics (for the data pipeline and the estimator) --------------------
 def synthetic_rollout(mode: int, broken: dict | None = None):
     """A stand-in for the simulator: features a smooth, learnable function of log E (not

@@ -4,9 +4,7 @@ No physics: synthetic traces and tiny jitted functions."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +12,8 @@ import numpy as np
 import pytest
 
 from mjx_dlo import profiling
+
+from conftest import benchmark_script
 
 HLO = """HloModule jit__iteration, entry_computation_layout={()->()}
 
@@ -149,11 +149,7 @@ def test_largest_batch_solves_the_linear_memory_fit():
 
 
 def _profile_step():
-    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "profile_step.py")
-    spec = importlib.util.spec_from_file_location("profile_step", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("profile_step")
 
 
 @pytest.mark.parametrize("argv", [

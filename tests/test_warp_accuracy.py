@@ -3,20 +3,16 @@ episodes against a reference, the table, resuming, one-line errors."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 
 import numpy as np
 import pytest
 
+from conftest import benchmark_script
+
 
 def _module():
-    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "warp_accuracy.py")
-    spec = importlib.util.spec_from_file_location("warp_accuracy", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("warp_accuracy")
 
 
 def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch):
