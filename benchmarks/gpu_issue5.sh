@@ -3,6 +3,8 @@
 #   bash benchmarks/gpu_issue5.sh parts ENVS [PARTS]    the training step's parts timed alone
 #   bash benchmarks/gpu_issue5.sh graphs ENVS [PARTS]   the same with XLA's while loops and
 #                                                       conditionals in CUDA graphs (command buffers)
+#   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput with MuJoCo Warp's constraint
+#                                                       rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
@@ -21,6 +23,17 @@ case "$1" in
       --stages parts --parts "${3:-rollout,score,estimator,ppo}" --out "$root/$1_$2" 2>&1 \
       | grep -v "iterations limit" | tail -30
     rc=${PIPESTATUS[0]} ;;
+  njmax)
+    # explicit 1 ms (the default) and implicit 2 ms, each at both bounds: four compiles.
+    rc=0
+    for nj in 1246 ""; do
+      for bt in "explicit 1" "implicit 2"; do
+        set -- "$1" "$2" $bt
+        timeout "$((limit / 4))" python3 -m mjx_dlo bench --impl warp --bending "$3" --timestep "$4" --envs "$2" \
+          --seconds 1 ${nj:+--njmax "$nj"} --out "$root/njmax.jsonl" 2>&1 | grep -v "iterations limit" | tail -1
+        rc=$((rc | PIPESTATUS[0]))
+      done
+    done ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
       ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20
