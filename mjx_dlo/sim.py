@@ -230,9 +230,10 @@ class Simulator:
 def constraint_rows_bound(model: mujoco.MjModel, contacts: int) -> int:
     """The most constraint rows a world can hold: every equality's rows (connect 3, weld 6,
     joint and tendon 1), one per dof or tendon with friction loss, one per limited joint or
-    tendon (only one side of a range can be active), and `contacts` contacts of the largest condim's rows (elliptic cones: condim;
-    pyramidal: 2 (condim - 1)). MuJoCo Warp sizes its constraint arrays and many of its
-    solver launches by this (njmax), so a loose bound costs memory and time.
+    tendon (only one side of a range can be active), and `contacts` contacts of the largest
+    condim's rows (elliptic cones: condim; pyramidal: 2 (condim - 1)). MuJoCo Warp sizes its
+    constraint arrays and many of its solver launches by this (njmax), so a loose bound costs
+    memory and time.
     The scene: 48 tendons + 4 joint equalities + 9 limited joints + 147 contacts x 3 = 502
     (the episodes of modes 1-3 use at most 217, measured in C)."""
     eq_rows = {int(mujoco.mjtEq.mjEQ_CONNECT): 3, int(mujoco.mjtEq.mjEQ_WELD): 6, int(mujoco.mjtEq.mjEQ_JOINT): 1,
