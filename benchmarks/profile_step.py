@@ -59,6 +59,7 @@ def _envs_list(text: str) -> tuple[int, ...]:
 
 
 STAGES = ("memory", "time", "trace", "parts")
+DEFAULT_STAGES = ("memory", "time", "trace")
 
 
 def _stages(text: str) -> tuple[str, ...]:
@@ -97,11 +98,12 @@ def parser() -> argparse.ArgumentParser:
                         "update's transitions)")
     p.add_argument("--buffer", type=_positive(int), default=20000,
                    help="replay buffer [episodes] (a batch larger than it gets a buffer of its size)")
-    p.add_argument("--stages", type=_stages, default=STAGES,
-                   help=f"which of {','.join(STAGES)} to run (default all; time is needed by trace)")
+    p.add_argument("--stages", type=_stages, default=DEFAULT_STAGES,
+                   help=f"which of {','.join(STAGES)} to run (default {','.join(DEFAULT_STAGES)}; time is needed by "
+                        "trace)")
     p.add_argument("--parts", type=_parts, default=PARTS,
-                   help=f"which parts the parts stage times (default all: {','.join(PARTS)}; score and estimator "
-                        "need a rollout's episodes, so it runs first whenever they are asked)")
+                   help=f"which parts the parts stage times (default all: {','.join(PARTS)}; without the rollout "
+                        "the others read zero episodes of its shapes)")
     p.add_argument("--seed", type=int, default=0)
     return p
 
