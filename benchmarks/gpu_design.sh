@@ -6,12 +6,7 @@
 #                                                            noise and occlusion, on the CNN's test split
 # Each stage resumes where a killed one stopped (the device kills a command at 10 min); results
 # (without dataset shards and checkpoints) go to $OUT/design.tgz.
-set -u
-export PYTHONPATH="$PWD:${PYTHONPATH:-}" PYTHONUNBUFFERED=1
-root=${ROOT:-/tmp/issue6}
-out=${OUT:-/tmp}
-limit=${LIMIT:-540}
-mkdir -p "$root"
+source "$(dirname "$0")/gpu_env.sh" /tmp/issue6
 case "$1" in
   design)
     # 3 stiffnesses x 3 episodes per candidate; round 0 adds modes 1-3: one batch of envs.

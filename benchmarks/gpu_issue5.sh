@@ -9,12 +9,7 @@
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
 # after a timeout.
-set -u
-export PYTHONPATH="$PWD:${PYTHONPATH:-}" PYTHONUNBUFFERED=1
-root=${ROOT:-/tmp/issue5}
-out=${OUT:-/tmp}
-limit=${LIMIT:-540}
-mkdir -p "$root"
+source "$(dirname "$0")/gpu_env.sh" /tmp/issue5
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 case "$1" in
   parts|graphs)
@@ -27,10 +22,10 @@ case "$1" in
     # explicit 1 ms (the default) and implicit 2 ms, each at both bounds: four compiles.
     rc=0
     for nj in 1246 ""; do
-      for bt in "explicit 1" "implicit 2"; do
-        set -- "$1" "$2" $bt
-        timeout "$((limit / 4))" python3 -m mjx_dlo bench --impl warp --bending "$3" --timestep "$4" --envs "$2" \
-          --seconds 1 ${nj:+--njmax "$nj"} --out "$root/njmax.jsonl" 2>&1 | grep -v "iterations limit" | tail -1
+      for bt in explicit:1 implicit:2; do
+        timeout "$((limit / 4))" python3 -m mjx_dlo bench --impl warp --bending "${bt%:*}" --timestep "${bt#*:}" \
+          --envs "$2" --seconds 1 ${nj:+--njmax "$nj"} --out "$root/njmax.jsonl" 2>&1 | grep -v "iterations limit" \
+          | tail -1
         rc=$((rc | PIPESTATUS[0]))
       done
     done ;;

@@ -15,6 +15,7 @@ are of one CPU core of whatever machine runs it: use them for ratios.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -29,8 +30,8 @@ def _floats(text):
 
 
 def _row_key(row: dict) -> str:
-    keys = ("tag", "mode", "stiffness", "timestep", "integration", "hessian", "theta", "gamma", "lagged", "finger_solref", "iterations",
-            "ls_iterations", "tolerance", "cone")
+    """What identifies a row: its tag, mode, stiffness and every field of its setting."""
+    keys = ("tag", "mode", "stiffness", *(f.name for f in dataclasses.fields(timestep.Setting)))
     return json.dumps([row.get(k) for k in keys], default=str)
 
 

@@ -44,12 +44,12 @@ SETTINGS = {
 """Named trial settings (the scene's values where a field is not given)."""
 
 
-def _plans(scene, modes) -> dict[str, np.ndarray]:
-    """One plan per episode, of the given modes."""
+def _plans(scene, modes, repeat: int) -> dict[str, np.ndarray]:
+    """One plan per episode: each mode's plan (built once) for `repeat` episodes in a row."""
     from mjx_dlo import probes
 
     plans = [probes.plan(m, scene=scene) for m in modes]
-    return {k: np.stack([p[k] for p in plans]) for k in plans[0]}
+    return {k: np.repeat(np.stack([p[k] for p in plans]), repeat, axis=0) for k in plans[0]}
 
 
 def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: int | None = None,
@@ -68,14 +68,13 @@ def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: in
             continue
         setting = SETTINGS[name]
         scene = setting.scene()
-        batch_modes = np.array([m for m in modes for _ in stiffness])
-        batch_e = np.array([e for _ in modes for e in stiffness], np.float32)
+        batch_modes = np.repeat(modes, len(stiffness))
+        batch_e = np.tile(np.asarray(stiffness, np.float64), len(modes))
         sim = Simulator(impl=impl, scene=scene, nworld=len(batch_e), njmax=njmax)
         t0 = time.perf_counter()
-        ep = sim.rollout(batch_e, **_plans(scene, batch_modes))
+        ep = sim.rollout(batch_e.astype(np.float32), **_plans(scene, modes, len(stiffness)))
         wall = time.perf_counter() - t0
-        np.savez(os.path.join(out, f"{name_as}.npz"), stiffness=np.array([e for _ in modes for e in stiffness]),
-                 modes=batch_modes, **ep)
+        np.savez(os.path.join(out, f"{name_as}.npz"), stiffness=batch_e, modes=batch_modes, **ep)
         row = {"setting": name_as, **setting.label(), "njmax": njmax, "impl": sim.impl, "device": str(jax.devices()[0]),
                "batch_wall_s": wall, "finite": bool(np.isfinite(ep["features"]).all())}
         if bench_envs:
@@ -128,25 +127,31 @@ def compare(out: str) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from mjx_dlo.cli import UsageError, _list, _mode, _Parser, _positive, _stiffness
+
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("what", choices=("run", "compare"))
     p.add_argument("out")
     p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--impl", default="warp", choices=("auto", "jax", "warp"))
-    p.add_argument("--modes", default="1,2,3", help="modes of the batch (each at every --stiffness)")
-    p.add_argument("--stiffness", default="1e4,1e5,1e6", help="E [Pa] of the batch")
-    p.add_argument("--bench-envs", type=int, help="also time each setting's physics at this many envs")
-    p.add_argument("--njmax", type=int, help="MuJoCo Warp's constraint rows per world (default: the simulator's bound); "
-                                            "runs are then named SETTING@njmaxN")
-    args = p.parse_args(argv)
+    p.add_argument("--modes", type=_list(_mode), default=MODES, help="modes of the batch (each at every --stiffness)")
+    p.add_argument("--stiffness", type=_list(_stiffness), default=STIFFNESS, help="E [Pa] of the batch")
+    p.add_argument("--bench-envs", type=_positive(int), help="also time each setting's physics at this many envs")
+    p.add_argument("--njmax", type=_positive(int),
+                   help="MuJoCo Warp's constraint rows per world (default: the simulator's bound); "
+                        "runs are then named SETTING@njmaxN")
+    try:
+        args = p.parse_args(argv)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     names = [s for s in args.settings.split(",") if s]
     unknown = [s for s in names if s not in SETTINGS]
     if unknown:
         print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
         return 2
     if args.what == "run":
-        run(args.out, names, args.impl, args.bench_envs, args.njmax,
-            tuple(int(m) for m in args.modes.split(",")), tuple(float(e) for e in args.stiffness.split(",")))
+        run(args.out, names, args.impl, args.bench_envs, args.njmax, args.modes, args.stiffness)
     else:
         compare(args.out)
     return 0
