@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from mjx_dlo._xla import kinematics_jit
 from mjx_dlo.config import PANDA, SCENE, Panda, Scene
 from mjx_dlo.scene import ARM_JOINTS, TCP_SITE, build_arm_spec
 
@@ -108,9 +109,8 @@ def reached(err: np.ndarray) -> np.ndarray:
 def initial_posture(target: np.ndarray, iterations: int = 60) -> np.ndarray:
     """Arm joints with the TCP at target in the grasp orientation, from the home posture.
 
-    Memoized per (float32 target, iterations): the solve is a pure function of them, and its
-    60-iteration loop costs ~1.4 s on a CPU (XLA:CPU loop bodies), paid by every scripted
-    episode's plan (`probes.plan`) otherwise. Each call gets its own copy."""
+    Memoized per (float32 target, iterations): the solve is a pure function of them, paid by
+    every scripted episode's plan (`probes.plan`) otherwise. Each call gets its own copy."""
     key = np.asarray(target, np.float32)
     return _initial_posture(key.tobytes(), key.shape, iterations).copy()
 
@@ -126,12 +126,12 @@ def _initial_posture(target: bytes, shape: tuple, iterations: int) -> np.ndarray
     return np.asarray(q)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
+@functools.partial(kinematics_jit, static_argnums=(0, 3))
 def _solve_jit(kin, q, target, iterations):
     return kin.solve(q, target, iterations=iterations)
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
+@functools.partial(kinematics_jit, static_argnums=(0,))
 def _error_jit(kin, q, target):
     return kin.task_error(q, target)
 

@@ -1,7 +1,7 @@
 """MJX against MuJoCo's C engine on the same model and inputs, and MJX's reproducibility.
 
-MJX's JAX implementation runs the full scene at about 30 env-steps/s on a 2-core CPU, so
-these tests use a 1.2 s probe (conftest.SHORT_PROBE) with the same phases: descend, close,
+MJX's JAX implementation runs the full scene at about 17 env-steps/s on a 2-core CPU, so
+these tests use a 0.8 s probe (conftest.MJX_PROBE) with the same phases: descend, close,
 lift, drag. The full 8 s modes are tested in C (test_physics.py) and on the GPU (bench).
 """
 
@@ -13,12 +13,12 @@ import pytest
 from mjx_dlo import metrics
 from mjx_dlo.native import NativeSimulator
 
-from conftest import E_HI, E_LO, SHORT_PROBE
+from conftest import E_HI, E_LO, MJX_PROBE
 
 
 def test_mjx_matches_c_mujoco(mjx_short, short_plan):
     sim, out = mjx_short
-    native = NativeSimulator(probe=SHORT_PROBE)
+    native = NativeSimulator(probe=MJX_PROBE)
     assert np.isfinite(out["features"]).all()
     for b, stiffness in enumerate((E_LO, E_HI)):
         ref = native.episode(stiffness, **short_plan)
@@ -30,11 +30,11 @@ def test_mjx_matches_c_mujoco(mjx_short, short_plan):
     assert metrics.trajectory_distance(out["features"][0], out["features"][1])[1] > 2e-3
 
 
-@pytest.mark.slow  # ~30 s more of MJX on the CPU, on the worker that compiles it: in make test-all
+@pytest.mark.slow  # ~20 s more of MJX on the CPU, on the worker that compiles it: in make test-all
 def test_mjx_repeat_is_identical(mjx_short, short_plan):
     """The same compiled step on the same inputs gives the same bits. Repeated over the first
-    quarter of the probe (the descent onto the cable, 49 rod-table contacts throughout),
-    which keeps the test at a sixth of a whole repeat's CPU time."""
+    three records (the descent onto the cable, 49 rod-table contacts throughout, and the
+    fingers' first closing), a third of a whole repeat's CPU time."""
     sim, out = mjx_short
     part = {**short_plan, "actions": short_plan["actions"][:3]}
     again = sim.rollout(np.array([E_LO, E_HI]), **part)
@@ -53,7 +53,7 @@ def test_mjx_batch_size_invariance(mjx_short, short_plan):
     assert np.abs(alone["features"][0] - out["features"][1]).max() < 5e-4
 
 
-@pytest.mark.slow  # ~30 s more of MJX on the CPU (a quarter of the probe): in make test-all
+@pytest.mark.slow  # ~20 s more of MJX on the CPU (three records): in make test-all
 def test_a_plan_per_episode_is_the_shared_plan_when_equal(mjx_short, short_plan):
     """The probe-design engine gives each episode its own plan (`Simulator.rollout` with
     batched plans, `init_each`); with equal plans it is the shared-plan rollout."""

@@ -1,0 +1,56 @@
+"""XLA:CPU's classic emitters for the arm's kinematics (`kinematics_jit`).
+
+XLA:CPU's fusion emitters (its default code generator) turn MJX's body-tree kinematics, a
+chain of small quaternion products down the Panda's 11 levels, into a few large fusions that
+recompute their producers: `mjx.kinematics` of the arm alone takes 30 ms on a 2-core CPU,
+1 ms with XLA's classic emitters (jaxlib 0.10.2). The controller's 3-iteration solve, which the
+C engine calls every control step, drops from 93 ms to 2 ms, an 8 s C-engine episode from
+17 s to 4.3 s (`benchmarks/cpu_emitters.py`).
+
+Only the kinematics get them, not MJX's physics step: the step compiled with the classic
+emitters is 11x as fast on the CPU but not safe. A batch of one episode at E = 1e6 diverged in
+its fifth control step (the fingers closing): from the same state, one physics step's
+constraint forces came out 374 N against 0.04 N (measured 2026-12-15; the same state under the
+default emitters stays within 1 mm of the C engine). The kinematics are closed-form, with no
+solver to converge, and `tests/test_units.py` checks them against the default emitters.
+
+The option is passed per computation (jax.jit's compiler_options), where an unknown one fails
+that compile, and only for the jaxlib releases where it was checked; GPU code ignores it.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+
+import jax
+
+CHECKED_JAXLIB = ((0, 10),)
+"""jaxlib (major, minor) releases known to have the option (0.10.2 checked)."""
+
+
+def release(version: str | None) -> tuple[int, int] | None:
+    try:
+        major, minor = version.split(".")[:2]
+        return int(major), int(minor)
+    except (AttributeError, ValueError):
+        return None
+
+
+def classic_emitter_options(jaxlib_version: str | None) -> dict[str, bool]:
+    """Compiler options selecting XLA:CPU's classic emitters, or none where not checked."""
+    return {"xla_cpu_use_fusion_emitters": False} if release(jaxlib_version) in CHECKED_JAXLIB else {}
+
+
+@functools.cache
+def _options() -> dict[str, bool]:
+    try:
+        version = importlib.metadata.version("jaxlib")
+    except importlib.metadata.PackageNotFoundError:
+        version = None
+    return classic_emitter_options(version)
+
+
+def kinematics_jit(fun, **jit_kwargs):
+    """`jax.jit` of a kinematics-only function (no iterative solver), with the classic emitters."""
+    return jax.jit(fun, compiler_options=_options() or None, **jit_kwargs)
