@@ -7,8 +7,9 @@ compiler_options), in one process so that the ratios are of one machine.
 
 MJX part: a batch of two (E = 1e4, 1e6; Mode 2 on the 1.2 s SHORT_PROBE) timed per control
 step under both, and a batch of one at E = 1e6 stepped through the probe under both, with the
-largest |qpos| reached (the classic emitters' batch of one diverges at the fingers' closing,
-which is why MJX's step keeps the default emitters). Times are of whatever CPU runs it.
+largest |qpos| reached (measured 2026-12-15: it diverges when the fingers close, under either
+emitter: a float32 sensitivity of MJX's JAX implementation, see mjx_dlo._xla). Times are of
+whatever CPU runs it.
 """
 
 from __future__ import annotations

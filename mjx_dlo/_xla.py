@@ -3,16 +3,20 @@
 XLA:CPU's fusion emitters (its default code generator) turn MJX's body-tree kinematics, a
 chain of small quaternion products down the Panda's 11 levels, into a few large fusions that
 recompute their producers: `mjx.kinematics` of the arm alone takes 30 ms on a 2-core CPU,
-1 ms with XLA's classic emitters (jaxlib 0.10.2). The controller's 3-iteration solve, which the
-C engine calls every control step, drops from 93 ms to 2 ms, an 8 s C-engine episode from
-17 s to 4.3 s (`benchmarks/cpu_emitters.py`).
+1 ms with XLA's classic emitters (jaxlib 0.10.2). Measured in one process
+(`benchmarks/cpu_emitters.py`, benchmarks/results/cpu_emitters_2026-12-15/): the controller's
+3-iteration solve, which the C engine calls every control step, 52.6 ms -> 0.36 ms; an 8 s
+C-engine episode 8.7 s -> 4.0 s.
 
-Only the kinematics get them, not MJX's physics step: the step compiled with the classic
-emitters is 11x as fast on the CPU but not safe. A batch of one episode at E = 1e6 diverged in
-its fifth control step (the fingers closing): from the same state, one physics step's
-constraint forces came out 374 N against 0.04 N (measured 2026-12-15; the same state under the
-default emitters stays within 1 mm of the C engine). The kinematics are closed-form, with no
-solver to converge, and `tests/test_units.py` checks them against the default emitters.
+Only the controller's kinematics get them here; MJX's physics step keeps XLA's default,
+although it too runs 9.3x as fast with the classic emitters (22.8 -> 213 env-steps/s at 2
+envs): a batch of one episode at E = 1e6 on the 1.2 s short probe diverges in MJX's JAX
+implementation when the fingers close, under either emitter, depending on float32 rounding
+(the default emitters diverge there with this module's start posture and did not with the
+default-emitter posture; from one state, one step's constraint forces of 374 N against
+0.04 N). Until that sensitivity is understood, the step's code generation stays as it was.
+The kinematics are closed-form, with no solver to converge, and `tests/test_xla.py` checks
+them against the default emitters.
 
 The option is passed per computation (jax.jit's compiler_options), where an unknown one fails
 that compile, and only for the jaxlib releases where it was checked; GPU code ignores it.

@@ -138,8 +138,8 @@ def _error_jit(kin, q, target):
 
 class NativeArm:
     """The same damped-least-squares solve as `ArmKinematics.solve`, on MuJoCo's C
-    kinematics in float64: a 60-iteration solve in milliseconds on a CPU, where the jitted
-    JAX one takes about a second, for checking the reach of many probe designs (`reach`)."""
+    kinematics in float64: a 60-iteration solve in milliseconds on a CPU, without a compile,
+    for checking the reach of many probe designs (`reach`)."""
 
     def __init__(self, panda: Panda = PANDA, scene: Scene = SCENE):
         import mujoco

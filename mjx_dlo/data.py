@@ -34,7 +34,7 @@ import numpy as np
 from mjx_dlo import __version__, metrics, probes
 from mjx_dlo.config import (ACTION_DIM, CABLE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
                             STATE_DIM, phi_from_stiffness, stiffness_from_phi)
-from mjx_dlo.errors import DataError
+from mjx_dlo.errors import DataError, InputError
 from mjx_dlo.progress import Progress
 
 SCHEMA = 1
@@ -218,6 +218,15 @@ def _atomic_save(path: str, arrays: dict) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def read_json(path: str, error: type[InputError] = DataError):
+    """A JSON file's content; an unreadable or malformed file raises `error`, in one line."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise error(f"{path} cannot be read as JSON ({e})") from None
 
 
 def _atomic_json(path: str, obj) -> None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import base64
 import csv
 import html
-import json
 import os
 import platform
 import re
@@ -24,6 +23,7 @@ import time
 import numpy as np
 
 from mjx_dlo.config import MODES, PROBE, SCENE, Probe
+from mjx_dlo.data import read_json
 from mjx_dlo.errors import InputError
 from mjx_dlo.figures import PAPER_MAE
 from mjx_dlo.preset import PAPER_ACTIVE
@@ -39,11 +39,7 @@ FRAME_STIFFNESS = 1e5
 
 # -- what a run directory is -----------------------------------------------------------------
 def _json(path: str):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{path} cannot be read as JSON ({type(e).__name__})") from None
+    return read_json(path, InputError)
 
 
 def _maybe(path: str):

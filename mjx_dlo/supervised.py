@@ -380,11 +380,7 @@ def load_run(run: str) -> dict:
 
 
 def _read_json(path: str):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise RunError(f"{path} cannot be read as JSON ({e})") from None
+    return datasets.read_json(path, RunError)
 
 
 def _write_json(path: str, obj) -> None:

@@ -10,8 +10,10 @@ the controller's inverse kinematics (`controller._solve_jit`, `_error_jit` and t
 (conftest.py, inherited by the kernels) turns into ~1 s of loading when any earlier process of
 the session compiled them (any C-engine episode does); ~4 s of importing and ~3.5 s of
 tracing; 1.4 s per start posture (`controller.initial_posture`, memoized per process: modes 1
-and 2 share one) and ~1.5 s per episode. The two together in one file: the first pays the
-compiles when the cache is cold, the second loads them."""
+and 2 share one) and ~1.5 s per episode. (Those figures are from before the controller's
+kinematics got XLA:CPU's classic emitters, `mjx_dlo._xla`, which make each of its solves ~30x
+cheaper: 14.5-14.8 s per notebook in a `make test` run after.) The two together in one file:
+the first pays the compiles when the cache is cold, the second loads them."""
 
 from __future__ import annotations
 
