@@ -21,13 +21,12 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mjx_dlo import _xla, controller, probes
 from mjx_dlo.config import SHORT_PROBE
 from mjx_dlo.native import NativeSimulator
 
-CLASSIC = {"xla_cpu_use_fusion_emitters": False}
+CLASSIC = _xla.CLASSIC_EMITTERS  # whatever the jaxlib: measuring it is the point
 
 
 def _timed(fn, *args, repeats: int) -> float:
@@ -105,7 +104,7 @@ def main(argv=None) -> None:
     parser.add_argument("out")
     parser.add_argument("--skip-mjx", action="store_true", help="only the controller and the C engine")
     args = parser.parse_args(argv)
-    report = {"jax": jax.__version__, "kinematics_jit_options": _xla._options(),
+    report = {"jax": jax.__version__, "kinematics_jit_options": _xla.kinematics_options(),
               "controller": controller_rows(), "native": native_rows()}
     print(json.dumps(report), flush=True)
     if not args.skip_mjx:

@@ -29,6 +29,8 @@ import importlib.metadata
 
 import jax
 
+CLASSIC_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+"""The compiler option (a DebugOptions field, shared by XLA's backends) that selects them."""
 CHECKED_JAXLIB = ((0, 10),)
 """jaxlib (major, minor) releases known to have the option (0.10.2 checked)."""
 
@@ -43,11 +45,12 @@ def release(version: str | None) -> tuple[int, int] | None:
 
 def classic_emitter_options(jaxlib_version: str | None) -> dict[str, bool]:
     """Compiler options selecting XLA:CPU's classic emitters, or none where not checked."""
-    return {"xla_cpu_use_fusion_emitters": False} if release(jaxlib_version) in CHECKED_JAXLIB else {}
+    return dict(CLASSIC_EMITTERS) if release(jaxlib_version) in CHECKED_JAXLIB else {}
 
 
 @functools.cache
-def _options() -> dict[str, bool]:
+def kinematics_options() -> dict[str, bool]:
+    """The options `kinematics_jit` passes with the installed jaxlib."""
     try:
         version = importlib.metadata.version("jaxlib")
     except importlib.metadata.PackageNotFoundError:
@@ -57,4 +60,4 @@ def _options() -> dict[str, bool]:
 
 def kinematics_jit(fun, **jit_kwargs):
     """`jax.jit` of a kinematics-only function (no iterative solver), with the classic emitters."""
-    return jax.jit(fun, compiler_options=_options() or None, **jit_kwargs)
+    return jax.jit(fun, compiler_options=kinematics_options() or None, **jit_kwargs)

@@ -4,6 +4,7 @@ happens once per test session (compiles are what CPU test time is made of)."""
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -26,8 +27,6 @@ if "MJX_DLO_TEST_EPISODES" not in os.environ:
 
 import numpy as np
 import pytest
-
-import dataclasses
 
 from mjx_dlo.config import SHORT_PROBE  # noqa: F401  (the tests import it from here)
 
