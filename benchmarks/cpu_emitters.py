@@ -7,9 +7,10 @@ compiler_options), in one process so that the ratios are of one machine.
 
 MJX part: a batch of two (E = 1e4, 1e6; Mode 2 on the 1.2 s SHORT_PROBE) timed per control
 step under both, and a batch of one at E = 1e6 stepped through the probe under both, with the
-largest |qpos| reached (measured 2026-12-15: it diverges when the fingers close, under either
-emitter: a float32 sensitivity of MJX's JAX implementation, see mjx_dlo._xla). Times are of
-whatever CPU runs it.
+largest |qpos| reached (measured 2026-12-15 with MJX 3.17's own solver: it diverged when the
+fingers close, under either emitter; that was the solver's line search, and importing
+mjx_dlo.sim now gives MJX 4.1's solver, see mjx_dlo._mjx_fix and benchmarks/mjx_solver.py).
+Times are of whatever CPU runs it.
 """
 
 from __future__ import annotations
@@ -104,7 +105,7 @@ def main(argv=None) -> None:
     parser.add_argument("out")
     parser.add_argument("--skip-mjx", action="store_true", help="only the controller and the C engine")
     args = parser.parse_args(argv)
-    report = {"jax": jax.__version__, "kinematics_jit_options": _xla.kinematics_options(),
+    report = {"jax": jax.__version__, "classic_jit_options": _xla.classic_options(),
               "controller": controller_rows(), "native": native_rows()}
     print(json.dumps(report), flush=True)
     if not args.skip_mjx:

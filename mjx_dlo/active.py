@@ -47,6 +47,7 @@ from models.policy import make_ppo_networks
 from models.trajectory import TrajectoryEstimator
 from mjx_dlo import data as datasets
 from mjx_dlo import ppo, replay, rewards
+from mjx_dlo._xla import classic_jit
 from mjx_dlo.supervised import _read_json, _write_json
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.progress import Progress
@@ -221,7 +222,8 @@ class Trainer:
         return spec.replace(buffer=jax.tree.map(lambda _: P(AXIS), learner.buffer))
 
     def _sharded(self, fn, in_specs, out_specs):
-        return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False))
+        # classic_jit: on a CPU, XLA's classic emitters run MJX's step 9x as fast (mjx_dlo._xla).
+        return classic_jit(jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False))
 
     def place(self, learner: Learner) -> Learner:
         shardings = jax.tree.map(lambda s: NamedSharding(self.mesh, s), self._spec(learner))
@@ -399,8 +401,8 @@ class Trainer:
         """Learner -> (Learner, metrics): phase 3's compiled step, no host round trip inside."""
         template = jax.eval_shape(self.init, jax.random.key(0))
         spec = self._spec(template)
-        return jax.jit(jax.shard_map(self._iteration, mesh=self.mesh, in_specs=(spec,), out_specs=(spec, P()),
-                                     check_vma=False), donate_argnums=0)
+        return classic_jit(jax.shard_map(self._iteration, mesh=self.mesh, in_specs=(spec,), out_specs=(spec, P()),
+                                         check_vma=False), donate_argnums=0)
 
     @functools.cached_property
     def collect(self):

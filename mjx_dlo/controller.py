@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mjx_dlo._xla import kinematics_jit
+from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import PANDA, SCENE, Panda, Scene
 from mjx_dlo.scene import ARM_JOINTS, TCP_SITE, build_arm_spec
 
@@ -126,12 +126,12 @@ def _initial_posture(target: bytes, shape: tuple, iterations: int) -> np.ndarray
     return np.asarray(q)
 
 
-@functools.partial(kinematics_jit, static_argnums=(0, 3))
+@functools.partial(classic_jit, static_argnums=(0, 3))
 def _solve_jit(kin, q, target, iterations):
     return kin.solve(q, target, iterations=iterations)
 
 
-@functools.partial(kinematics_jit, static_argnums=(0,))
+@functools.partial(classic_jit, static_argnums=(0,))
 def _error_jit(kin, q, target):
     return kin.task_error(q, target)
 

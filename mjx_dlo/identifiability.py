@@ -47,6 +47,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene, stiffness_from_phi
 from mjx_dlo.errors import InputError
 
@@ -288,11 +289,12 @@ class TangentRollout:
         self.key = config_key("mjx", self.impl, cable, scene, panda, probe)
         sim = self.sim
         # init is pushed forward from the stiffness alone: the state's only seed of phi.
-        self._init = jax.jit(jax.vmap(lambda e, de, q0, tcp0, pin: _split_jvp(
+        # classic_jit: XLA:CPU's classic emitters, as for the simulator's own step (mjx_dlo._xla).
+        self._init = classic_jit(jax.vmap(lambda e, de, q0, tcp0, pin: _split_jvp(
             lambda x: sim.init(x, q0, tcp0, pin), e, de), in_axes=(0, 0, None, None, None)))
-        self._step = jax.jit(jax.vmap(_pushforward(sim.step), in_axes=(0, 0, None)))
-        self._mark_rest = jax.jit(jax.vmap(_pushforward(sim.mark_rest)))
-        self._features = jax.jit(jax.vmap(_pushforward(sim.features)))
+        self._step = classic_jit(jax.vmap(_pushforward(sim.step), in_axes=(0, 0, None)))
+        self._mark_rest = classic_jit(jax.vmap(_pushforward(sim.mark_rest)))
+        self._features = classic_jit(jax.vmap(_pushforward(sim.features)))
 
     def run(self, mode: int, phi) -> tuple[np.ndarray, np.ndarray]:
         """features (B, T, 75) and S = d features / d phi (B, T, 75) [m per unit phi] for phi (B,)."""

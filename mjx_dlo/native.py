@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from mjx_dlo import controller, probes, rod
-from mjx_dlo._xla import kinematics_jit
+from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
 from mjx_dlo.scene import SceneIndex, build_model
 from mjx_dlo.sim import deformation, other_vertex_forces, proprioception
@@ -37,8 +37,8 @@ class NativeSimulator:
                 x, v, ei, rest_lengths, cable.damping, masses, timestep, scene.bending_integration,
                 scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other)
         )
-        # The controller alone, outside MJX's step: XLA:CPU's classic emitters (mjx_dlo._xla).
-        self._command = kinematics_jit(functools.partial(controller.command, self.kinematics))
+        # The controller, outside MJX's step: XLA:CPU's classic emitters (mjx_dlo._xla).
+        self._command = classic_jit(functools.partial(controller.command, self.kinematics))
 
     def vertices(self, data: mujoco.MjData) -> np.ndarray:
         return self.vertex_pos0 + data.qpos[self.index.vertex_qpos]

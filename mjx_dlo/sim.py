@@ -11,6 +11,9 @@ its own E with one compiled model.
 `impl="jax"` runs MJX's JAX implementation (CPU or GPU); `impl="warp"` runs MuJoCo Warp
 kernels through MJX (NVIDIA GPU, `pip install mujoco-mjx[warp]`); `auto` picks warp when a
 GPU and warp are present. `mjx_dlo.native` steps the same model in MuJoCo's C engine.
+Importing this module gives MJX 3.17's JAX implementation 4.1's constraint solver
+(`mjx_dlo._mjx_fix`: 3.17's elliptic-cone line search can stall on a NaN and return wrong
+contact forces).
 """
 
 from __future__ import annotations
@@ -24,9 +27,12 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from mjx_dlo import controller, probes, rod
+from mjx_dlo import _mjx_fix, controller, probes, rod
+from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
 from mjx_dlo.scene import SceneIndex, build_model
+
+_mjx_fix.install()  # before any step is traced
 
 IMPLS = ("auto", "jax", "warp")
 
@@ -181,12 +187,12 @@ class Simulator:
         dispatches cost nothing measurable.
         """
         plan_axes = (0, None, None, None)
-        return {
-            "init": jax.jit(jax.vmap(self.init, in_axes=plan_axes)),
-            "init_each": jax.jit(jax.vmap(self.init)),  # a plan per episode (probe design)
-            "step": jax.jit(jax.vmap(self.step)),
-            "mark_rest": jax.jit(jax.vmap(self.mark_rest)),
-            "observe": jax.jit(jax.vmap(self.observe)),
+        return {  # classic_jit: XLA:CPU's classic emitters run MJX's step 9x as fast (mjx_dlo._xla)
+            "init": classic_jit(jax.vmap(self.init, in_axes=plan_axes)),
+            "init_each": classic_jit(jax.vmap(self.init)),  # a plan per episode (probe design)
+            "step": classic_jit(jax.vmap(self.step)),
+            "mark_rest": classic_jit(jax.vmap(self.mark_rest)),
+            "observe": classic_jit(jax.vmap(self.observe)),
         }
 
     def rollout(self, stiffness, actions, q0, tcp0, pinned) -> dict[str, np.ndarray]:

@@ -1,5 +1,6 @@
-"""XLA:CPU's classic emitters for the arm's kinematics (mjx_dlo._xla): chosen only where the
-option is known, and the same kinematics as XLA's default emitters."""
+"""XLA:CPU's classic emitters (mjx_dlo._xla): chosen only where the option is known, and the
+controller's kinematics the same as under XLA's default emitters. MJX's step compiled with them
+is compared with the C engine in test_mjx.py and test_mjx_solver.py."""
 
 import functools
 
@@ -24,7 +25,7 @@ def test_the_controller_is_the_same_under_both_emitters():
     solve's joints and the TCP it reaches agree to float32 rounding."""
     kin = controller.arm_kinematics()
     command = functools.partial(controller.command, kin)
-    classic, default = _xla.kinematics_jit(command), jax.jit(command)
+    classic, default = _xla.classic_jit(command), jax.jit(command)
     plan = probes.plan(3)
     tcp, q = jnp.asarray(plan["tcp0"], jnp.float32), jnp.asarray(plan["q0"], jnp.float32)
     actions = jax.random.uniform(jax.random.key(0), (12, 4), minval=-0.02, maxval=0.02)

@@ -1,7 +1,8 @@
 """The script behind batch1_iterations.jsonl (run from the repo root, 2026-12-15): MJX's JAX
 implementation, a batch of one Mode-2 episode at E = 1e6 on SHORT_PROBE, with 8 / 16 / 50 Newton
 iterations (classic emitters) and 8 (default emitters): the largest |qpos| after each control
-step. All four diverge at the fifth step, the 16 and 50 runs bit for bit as the 8."""
+step. All four diverge at the fifth step, the 16 and 50 runs bit for bit as the 8. Run with MJX 3.17's
+own solver: the line search's NaN (mjx_dlo._mjx_fix); importing mjx_dlo.sim now installs 4.1's."""
 import dataclasses, sys, json, numpy as np, jax, jax.numpy as jnp
 from mjx_dlo import probes
 from mjx_dlo.config import SHORT_PROBE, SCENE
