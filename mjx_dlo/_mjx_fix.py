@@ -9,7 +9,8 @@ converged (so 8, 16 or 50 iterations give the same answer) with forces of hundre
 where MuJoCo's C engine finds 10 N; a few steps later the episode has blown up. Whether it
 happens depends on rounding (batch size, XLA's emitters, the start posture at 1e-6 rad).
 4.1.0 computes the same square as (u_par + alpha |v|)^2 + u_perp^2, a sum of squares
-(`_mjx_solver` is that file, verbatim). Recorded case: tests/data/mjx_stall_state.npz.
+(`_mjx_solver` is that file, verbatim but for its docstring). Recorded case:
+tests/data/mjx_stall_state.npz.
 
 Only MJX's JAX implementation runs this solver; MuJoCo Warp has its own. The replacement is made
 only for the exact solver.py of mujoco-mjx 3.17.0 (by hash), where it was checked against the C
