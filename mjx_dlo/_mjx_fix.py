@@ -12,7 +12,8 @@ happens depends on rounding (batch size, XLA's emitters, the start posture at 1e
 (`_mjx_solver` is that file, verbatim but for its docstring). Recorded case:
 tests/data/mjx_stall_state.npz.
 
-Only MJX's JAX implementation runs this solver; MuJoCo Warp has its own. The replacement is made
+Only MJX's JAX implementation runs this solver; MuJoCo Warp has its own, which tests the sum's
+sign before its square root (third_party/mujoco_warp/_src/solver.py in 3.17). The replacement is made
 only for the exact solver.py of mujoco-mjx 3.17.0 (by hash), where it was checked against the C
 engine; other releases keep their own.
 """
