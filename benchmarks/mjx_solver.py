@@ -5,8 +5,9 @@ MuJoCo's C engine (float64) on the same plan.
 
     python benchmarks/mjx_solver.py OUT.json
 
-Per run: the largest |qpos| reached, the largest difference of a tracked node's displacement (any coordinate)
-from C's over the episode, and control-step throughput (of whatever CPU runs it; ratios only).
+Per run: the largest |qpos| reached, the largest difference of a tracked node's displacement
+(any coordinate) from C's over the episode, and control-step throughput (of whatever CPU runs
+it; ratios only).
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ env-steps/s, its compile 44.5 -> 23.6 s.
 MJX's step first kept the default emitters because a batch of one episode at E = 1e6 diverged
 under either emitter; that was MJX 3.17's elliptic-cone line search (`mjx_dlo._mjx_fix`), not
 the emitters. With 4.1's solver both emitters stay within 0.06 mm of the C engine on those
-episodes (`benchmarks/mjx_solver.py`, benchmarks/results/mjx_solver_2026-12-15/), and
-`tests/test_xla.py` checks the controller and a physics step under both.
+episodes (`benchmarks/mjx_solver.py`, benchmarks/results/mjx_solver_2026-12-15/).
+`tests/test_xla.py` checks the controller under both emitters; test_mjx.py and
+test_mjx_solver.py compare MJX's step, compiled with the classic ones, with the C engine.
 
 The option is passed per computation (jax.jit's compiler_options), where an unknown one fails
 that compile, and only for the jaxlib releases where it was checked; GPU code ignores it.
