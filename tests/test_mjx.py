@@ -8,6 +8,7 @@ same phases: descend, close, lift, drag. The full 8 s modes are tested in C (tes
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mjx_dlo import metrics
 from mjx_dlo.native import NativeSimulator
@@ -40,6 +41,7 @@ def test_mjx_repeat_is_identical(mjx_short, short_plan):
     assert np.array_equal(again["state"], out["state"][:, :3])
 
 
+@pytest.mark.slow  # a batch of one is a second compile (~40 s on 2 cores): in make test-all
 def test_mjx_batch_size_invariance(mjx_short, short_plan):
     """An episode alone and in a batch agree closely, not to the bit, with impl="jax":
     vmapped, MJX's solver loop runs until the slowest episode of the batch converges, so an
