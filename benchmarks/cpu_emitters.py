@@ -40,8 +40,7 @@ def _timed(fn, *args, repeats: int) -> float:
 
 def _compile(fn, args, options):
     t0 = time.perf_counter()
-    lowered = jax.jit(fn).lower(*args)
-    compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
+    compiled = jax.jit(fn, compiler_options=options).lower(*args).compile()
     return compiled, time.perf_counter() - t0
 
 

@@ -19,7 +19,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco.mjx._src import forward, inverse
 from mujoco.mjx._src import solver as installed_solver
 
 from mjx_dlo import _mjx_fix, _mjx_solver, _xla, probes
@@ -32,11 +31,6 @@ EMITTERS = {"default": None, "classic": _xla.CLASSIC_EMITTERS}
 BATCHES = ([1e6], [1e4, 1e6])
 
 
-def use(solver) -> None:
-    forward.solver = solver
-    inverse.solver = solver
-
-
 def c_features(plan: dict) -> dict[float, np.ndarray]:
     native = NativeSimulator(probe=SHORT_PROBE)
     return {e: native.episode(e, **plan)["features"] for e in sorted({e for b in BATCHES for e in b})}
@@ -47,8 +41,7 @@ def mjx_run(sim: Simulator, plan: dict, stiffness: list[float], options) -> dict
     b = len(stiffness)
     state = sim.batched["init"](jnp.asarray(stiffness, jnp.float32), plan["q0"], plan["tcp0"], plan["pinned"])
     t0 = time.perf_counter()
-    lowered = jax.jit(jax.vmap(sim.step)).lower(state, jnp.zeros((b, 4)))
-    step = lowered.compile(compiler_options=options) if options else lowered.compile()
+    step = jax.jit(jax.vmap(sim.step), compiler_options=options).lower(state, jnp.zeros((b, 4))).compile()
     compile_s = time.perf_counter() - t0
     state = sim.batched["mark_rest"](step(state, jnp.zeros((b, 4))))  # reset: settle, then t = 0
     feats, largest = [np.asarray(sim.batched["observe"](state)[0])], 0.0
@@ -72,7 +65,7 @@ def main(argv=None) -> None:
     rows = []
     try:
         for solver_name, solver in SOLVERS.items():
-            use(solver)
+            _mjx_fix.use(solver)
             for emit_name, options in EMITTERS.items():
                 for stiffness in BATCHES:
                     run = mjx_run(sim, plan, stiffness, options)

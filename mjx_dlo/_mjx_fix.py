@@ -49,12 +49,18 @@ def installed() -> bool:
     return forward.solver is _mjx_solver
 
 
+def use(solver) -> None:
+    """Points MJX's forward and inverse dynamics at a solver module (`install`; benchmarks
+    compare the installed one)."""
+    forward.solver = solver
+    inverse.solver = solver
+
+
 def install() -> bool:
     """Points MJX's forward and inverse dynamics at the vendored solver where `needed`.
 
     MJX looks the solver module up when a step is traced, so this must run before the first
     trace; `mjx_dlo.sim` calls it on import. Idempotent; returns whether it is in place."""
     if needed():
-        forward.solver = _mjx_solver
-        inverse.solver = _mjx_solver
+        use(_mjx_solver)
     return installed()

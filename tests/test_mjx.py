@@ -2,7 +2,8 @@
 
 MJX's JAX implementation runs the full scene at about 200 env-steps/s on a 2-core CPU (XLA's
 classic emitters, mjx_dlo._xla), so these tests use a 0.8 s probe (conftest.MJX_PROBE) with the
-same phases: descend, close, lift, drag. The full 8 s modes are tested in C (test_physics.py) and on the GPU (bench).
+same phases: descend, close, lift, drag. The full 8 s modes are tested in C (test_physics.py)
+and on the GPU (bench).
 """
 
 from __future__ import annotations
