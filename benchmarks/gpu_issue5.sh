@@ -3,8 +3,10 @@
 #   bash benchmarks/gpu_issue5.sh parts ENVS [PARTS]    the training step's parts timed alone
 #   bash benchmarks/gpu_issue5.sh graphs ENVS [PARTS]   the same with XLA's while loops and
 #                                                       conditionals in CUDA graphs (command buffers)
-#   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput with MuJoCo Warp's constraint
-#                                                       rows at the old bound (1,246) and the exact one
+#   bash benchmarks/gpu_issue5.sh episode ENVS           physics throughput over whole episodes (explicit 1 ms,
+#                                                       implicit 2 ms) beside the first second alone
+#   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput (whole episodes) with MuJoCo Warp's
+#                                                       constraint rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
@@ -18,13 +20,24 @@ case "$1" in
       --stages parts --parts "${3:-rollout,score,estimator,ppo}" --out "$root/$1_$2" 2>&1 \
       | grep -v "iterations limit" | tail -30
     rc=${PIPESTATUS[0]} ;;
+  episode)
+    # The solver's work grows after the first second (grasp, drag: benchmarks/solver_phases.py):
+    # the whole 8 s episode is what datasets and training pay.
+    # RUNS: BENDING:DT_MS:SECONDS items, each given an equal share of LIMIT.
+    rc=0; runs=(${RUNS:-explicit:1:8 implicit:2:8 implicit:2:1 explicit:1:1})
+    for run in "${runs[@]}"; do
+      IFS=: read -r bending dt seconds <<< "$run"
+      timeout "$((limit / ${#runs[@]}))" python3 -m mjx_dlo bench --impl warp --bending "$bending" --timestep "$dt" \
+        --envs "$2" --seconds "$seconds" --out "$root/episode.jsonl" 2>&1 | grep -v "iterations limit" | tail -1
+      rc=$((rc | PIPESTATUS[0]))
+    done ;;
   njmax)
     # explicit 1 ms (the default) and implicit 2 ms, each at both bounds: four compiles.
     rc=0
     for nj in 1246 ""; do
       for bt in explicit:1 implicit:2; do
         timeout "$((limit / 4))" python3 -m mjx_dlo bench --impl warp --bending "${bt%:*}" --timestep "${bt#*:}" \
-          --envs "$2" --seconds 1 ${nj:+--njmax "$nj"} --out "$root/njmax.jsonl" 2>&1 | grep -v "iterations limit" \
+          --envs "$2" ${nj:+--njmax "$nj"} --out "$root/njmax.jsonl" 2>&1 | grep -v "iterations limit" \
           | tail -1
         rc=$((rc | PIPESTATUS[0]))
       done

@@ -4,7 +4,7 @@ and wall time per 8 s episode, for every mode and E in {1e4, 1e5, 1e6}.
 
     python benchmarks/timestep_accuracy.py OUT_DIR [--dts 0.5,1,2,2.5,4] [--integrations explicit,implicit]
         [--modes 1,2,3] [--stiffness 1e4,1e5,1e6] [--hessian exact] [--finger-solref-2dt]
-        [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--tag NAME]
+        [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--solver cg] [--tag NAME]
     python benchmarks/timestep_accuracy.py OUT_DIR --plot     # figure and summary from rows.jsonl
 
 Every measured row is appended to OUT_DIR/rows.jsonl as it comes (a rerun skips rows already
@@ -54,7 +54,7 @@ def run(args) -> None:
                     setting = timestep.Setting(
                         dt, integration, args.hessian, theta=args.theta, gamma=args.gamma, lagged=args.lagged,
                         finger_solref=finger, iterations=args.iterations, ls_iterations=args.ls_iterations,
-                        tolerance=args.tolerance, cone=args.cone,
+                        tolerance=args.tolerance, cone=args.cone, solver=args.solver,
                     )
                     probe_row = setting.label() | {"mode": mode, "stiffness": e, "tag": args.tag}
                     if _row_key(probe_row) in done:
@@ -138,11 +138,16 @@ def plot(out: str) -> None:
 
 def _variant(r: dict) -> str:
     parts = [r["integration"]]
-    for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "iterations", "ls_iterations", "tolerance"):
+    for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "iterations", "ls_iterations", "tolerance",
+              "cone", "solver"):
         v = r.get(k)
         if v is None or (k == "hessian" and v == "exact"):
             continue
-        parts.append(f"{k} {v[0] if isinstance(v, list) else v:g}" if k != "lagged" else ("lagged" if v else "unlagged"))
+        if k == "lagged":
+            parts.append("lagged" if v else "unlagged")
+        else:
+            v = v[0] if isinstance(v, list) else v
+            parts.append(f"{k} {v}" if isinstance(v, str) else f"{k} {v:g}")
     return ", ".join(parts)
 
 
@@ -186,6 +191,7 @@ def main(argv=None) -> int:
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--tolerance", type=float)
     p.add_argument("--cone", choices=("elliptic", "pyramidal"))
+    p.add_argument("--solver", choices=("newton", "cg"))
     p.add_argument("--tag", default="main", help="a name for this group of rows")
     p.add_argument("--plot", action="store_true")
     p.add_argument("--spectrum", action="store_true",

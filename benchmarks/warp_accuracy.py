@@ -8,8 +8,8 @@ same measure as `benchmarks/timestep_accuracy.py` (which runs the trial setting 
 
 `run` (the GPU) writes OUT/NAME.npz per setting (the 9 episodes' arrays) and appends a JSON
 line per setting to OUT/runs.jsonl (wall time of the 8 s batch; with --bench-envs the physics
-throughput of that setting, `mjx_dlo.cli.bench_physics`, over Mode 1's first simulated
-second). `compare` computes the references (cached, ~1 min each on one CPU core) and writes
+throughput of that setting, `mjx_dlo.cli.bench_physics`, over Mode 1's whole episode or
+--bench-seconds of it). `compare` computes the references (cached, ~1 min each on one CPU core) and writes
 OUT/accuracy.jsonl (a row per setting, mode and E) and OUT/accuracy.md (worst and mean node
 error, worst slip per setting, beside the throughput). A setting's reference has the
 setting's finger contact (a fixed finger time constant is physics, not numerics).
@@ -28,12 +28,15 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mjx_dlo import timestep  # noqa: E402
+from mjx_dlo.config import PROBE  # noqa: E402
 from mjx_dlo.timestep import Setting  # noqa: E402
 
 MODES = (1, 2, 3)
 STIFFNESS = (1e4, 1e5, 1e6)
 FINGER_8MS = (0.008, 1.0)
 SETTINGS = {
+    "explicit_0.25ms": Setting(timestep.REFERENCE_DT, "explicit"),
+    "explicit_0.25ms_finger8": Setting(timestep.REFERENCE_DT, "explicit", finger_solref=FINGER_8MS),
     "explicit_1ms": Setting(1e-3, "explicit"),
     "explicit_1ms_finger8": Setting(1e-3, "explicit", finger_solref=FINGER_8MS),
     "implicit_2ms_finger8": Setting(2e-3, "implicit", finger_solref=FINGER_8MS),
@@ -53,7 +56,7 @@ def _plans(scene, modes, repeat: int) -> dict[str, np.ndarray]:
 
 
 def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: int | None = None,
-        modes=MODES, stiffness=STIFFNESS) -> None:
+        modes=MODES, stiffness=STIFFNESS, bench_seconds: float = PROBE.duration) -> None:
     """Every setting's episodes: each of `modes` at each of `stiffness` [Pa], one batch."""
     import jax
 
@@ -78,8 +81,8 @@ def run(out: str, names: list[str], impl: str, bench_envs: int | None, njmax: in
         row = {"setting": name_as, **setting.label(), "njmax": njmax, "impl": sim.impl, "device": str(jax.devices()[0]),
                "batch_wall_s": wall, "finite": bool(np.isfinite(ep["features"]).all())}
         if bench_envs:
-            row["bench"] = bench_physics(bench_envs, impl, setting.integration, setting.timestep, 1.0, 1, base=scene,
-                                         njmax=njmax)
+            row["bench"] = bench_physics(bench_envs, impl, setting.integration, setting.timestep, bench_seconds, 1,
+                                         base=scene, njmax=njmax)
         print(json.dumps(row), flush=True)
         with open(os.path.join(out, "runs.jsonl"), "a") as f:
             f.write(json.dumps(row) + "\n")
@@ -96,29 +99,63 @@ def _runs(out: str) -> dict[str, dict]:
     return runs
 
 
+def own_reference(name: str, runs: dict) -> str | None:
+    """The run in `runs` that is `name`'s setting at the reference time step in the same engine
+    (explicit 0.25 ms, same finger contact, same njmax), if there is one and it is not `name`."""
+    base, _, njmax = name.partition("@")
+    setting = SETTINGS[base]
+    for other in runs:
+        other_base, _, other_njmax = other.partition("@")
+        ref = SETTINGS[other_base]
+        if (other != name and other_njmax == njmax and runs[other]["impl"] == runs[name]["impl"]
+                and (ref.timestep, ref.integration) == (timestep.REFERENCE_DT, "explicit")
+                and ref.finger_solref == setting.finger_solref and ref.iterations is None and ref.tolerance is None):
+            return other
+    return None
+
+
 def compare(out: str) -> list[dict]:
+    """Every run against the C engine's reference and, where OUT holds one, against its own
+    engine at the reference time step (`own_reference`: what the time step costs, apart from
+    the engine's float32 arithmetic)."""
     runs = _runs(out)
+
+    def episodes(name):
+        with np.load(os.path.join(out, f"{name}.npz")) as f:
+            return {k: f[k] for k in f.files}
+
     rows = []
-    for name, run_row in runs.items():
+    for name in runs:
         setting = SETTINGS[name.split("@")[0]]
         ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref)
-        with np.load(os.path.join(out, f"{name}.npz")) as f:
-            ep = {k: f[k] for k in f.files}
+        ep = episodes(name)
+        own_name = own_reference(name, runs)
+        own = episodes(own_name) if own_name else None
         for b, (mode, e) in enumerate(zip(ep["modes"].tolist(), ep["stiffness"].tolist())):
             ref = timestep.reference(mode, e, ref_setting)
             one = {k: ep[k][b] for k in ("nodes0", "features", "state")}
-            rows.append({"setting": name, "mode": mode, "stiffness": e} | timestep.compare(one, ref, mode))
+            row = {"setting": name, "mode": mode, "stiffness": e} | timestep.compare(one, ref, mode)
+            if own is not None:
+                if (own["modes"][b], own["stiffness"][b]) != (mode, e):
+                    raise ValueError(f"{own_name} holds other episodes than {name}")
+                mine = timestep.compare(one, {k: own[k][b] for k in ("nodes0", "features", "state")}, mode)
+                row |= {"own_reference": own_name, "own_max_mm": mine["max_mm"], "own_mean_mm": mine["mean_mm"]}
+            rows.append(row)
     with open(os.path.join(out, "accuracy.jsonl"), "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in rows)
-    lines = ["| setting | impl | worst max node error [mm] | mean [mm] | worst slip [mm] | env-steps/s | "
-             "simulated s per wall s | envs |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| setting | impl | worst max node error [mm] | mean [mm] | worst slip [mm] | against its own engine "
+             "at 0.25 ms: worst / mean [mm] | env-steps/s | simulated s per wall s | envs |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, run_row in runs.items():
         mine = [r for r in rows if r["setting"] == name]
         bench = run_row.get("bench") or {}
         speed = (f"{bench['env_steps_per_s'] / 1e3:.0f}k | {bench['simulated_s_per_wall_s']:.0f} | {bench['envs']}"
                  if bench else "- | - | -")
+        own = (f"{max(r['own_max_mm'] for r in mine):.2f} / {np.mean([r['own_mean_mm'] for r in mine]):.3f}"
+               if "own_max_mm" in mine[0] else "-")
         lines.append(f"| {name} | {run_row['impl']} | {max(r['max_mm'] for r in mine):.2f} | "
-                     f"{np.mean([r['mean_mm'] for r in mine]):.3f} | {max(r['slip_mm'] for r in mine):.2f} | {speed} |")
+                     f"{np.mean([r['mean_mm'] for r in mine]):.3f} | {max(r['slip_mm'] for r in mine):.2f} | {own} | "
+                     f"{speed} |")
     text = "\n".join(lines) + "\n"
     with open(os.path.join(out, "accuracy.md"), "w") as f:
         f.write(text)
@@ -137,6 +174,8 @@ def main(argv=None) -> int:
     p.add_argument("--modes", type=_list(_mode), default=MODES, help="modes of the batch (each at every --stiffness)")
     p.add_argument("--stiffness", type=_list(_stiffness), default=STIFFNESS, help="E [Pa] of the batch")
     p.add_argument("--bench-envs", type=_positive(int), help="also time each setting's physics at this many envs")
+    p.add_argument("--bench-seconds", type=_positive(float), default=PROBE.duration,
+                   help="simulated seconds of Mode 1 that --bench-envs times (default the whole episode)")
     p.add_argument("--njmax", type=_positive(int),
                    help="MuJoCo Warp's constraint rows per world (default: the simulator's bound); "
                         "runs are then named SETTING@njmaxN")
@@ -151,7 +190,7 @@ def main(argv=None) -> int:
         print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
         return 2
     if args.what == "run":
-        run(args.out, names, args.impl, args.bench_envs, args.njmax, args.modes, args.stiffness)
+        run(args.out, names, args.impl, args.bench_envs, args.njmax, args.modes, args.stiffness, args.bench_seconds)
     else:
         compare(args.out)
     return 0

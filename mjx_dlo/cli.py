@@ -148,8 +148,9 @@ def parser() -> argparse.ArgumentParser:
                        help="bending integration, e.g. explicit,implicit")
     bench.add_argument("--timestep", type=_list(_timestep), default=(SCENE.timestep * 1e3,),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
-    bench.add_argument("--seconds", type=_positive(float), default=1.0,
-                       help="simulated seconds per environment to time (after one warm-up step)")
+    bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
+                       help="simulated seconds per environment to time (after one warm-up step); default the "
+                            "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
     bench.add_argument("--mode", type=_mode, default=2)
     bench.add_argument("--njmax", type=_positive(int),
                        help="MuJoCo Warp's constraint rows per world (default: the simulator's bound)")

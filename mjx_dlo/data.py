@@ -127,7 +127,10 @@ def identity(gen: Generation) -> dict:
     generation = dataclasses.asdict(gen)
     if generation["design"] is None:  # modes 1-3: the identity of datasets made before designs existed
         del generation["design"]
-    return json.loads(json.dumps({"schema": SCHEMA, "generation": generation, "physics": physics_constants()}))
+    physics = physics_constants()
+    if physics["scene"]["solver"] == "newton":  # the identity of datasets made before the field existed
+        del physics["scene"]["solver"]
+    return json.loads(json.dumps({"schema": SCHEMA, "generation": generation, "physics": physics}))
 
 
 def stiffness_of(seed: int, episodes) -> np.ndarray:

@@ -167,7 +167,10 @@ def _set_options(spec: mujoco.MjSpec, scene: Scene) -> None:
     if scene.cone not in cones:
         raise ValueError(f"cone {scene.cone!r}: choose from {', '.join(cones)}")
     opt.cone = cones[scene.cone]
-    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    solvers = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+    if scene.solver not in solvers:
+        raise ValueError(f"solver {scene.solver!r}: choose from {', '.join(solvers)}")
+    opt.solver = solvers[scene.solver]
     opt.impratio = scene.impratio
     opt.iterations = scene.iterations
     opt.ls_iterations = scene.ls_iterations

@@ -47,13 +47,14 @@ class Setting:
     ls_iterations: int | None = None
     tolerance: float | None = None
     cone: str | None = None
+    solver: str | None = None
 
     def scene(self, base: Scene = SCENE) -> Scene:
         changes = {"timestep": self.timestep, "bending_integration": self.integration, "bending_hessian": self.hessian}
         for name, field in (("theta", "bending_theta"), ("gamma", "bending_gamma"), ("lagged", "bending_lagged_forces")):
             if getattr(self, name) is not None:
                 changes[field] = getattr(self, name)
-        for name in ("finger_solref", "iterations", "ls_iterations", "tolerance", "cone"):
+        for name in ("finger_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver"):
             if getattr(self, name) is not None:
                 changes[name] = getattr(self, name)
         scene = dataclasses.replace(base, **changes)

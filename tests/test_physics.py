@@ -178,3 +178,13 @@ def test_constraint_row_bound_holds_in_c_and_counts_each_kind():
     assert constraint_rows_bound(pyramidal, contacts) == 48 + 4 + 9 + 4 * contacts
     mujoco.mj_forward(pyramidal, data := mujoco.MjData(pyramidal))
     assert data.nefc <= constraint_rows_bound(pyramidal, contacts)
+
+
+def test_scene_solver_reaches_the_model_and_unknown_names_are_refused():
+    """`Scene.solver` picks MuJoCo's constraint solver by name (the accuracy benchmarks compare
+    them); anything else is refused when the model is built, not silently replaced."""
+    assert scene.build_model(CABLE, SCENE).opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    cg = scene.build_model(CABLE, dataclasses.replace(SCENE, solver="cg"))
+    assert cg.opt.solver == mujoco.mjtSolver.mjSOL_CG
+    with pytest.raises(ValueError, match="solver 'pgs'"):
+        scene.build_model(CABLE, dataclasses.replace(SCENE, solver="pgs"))

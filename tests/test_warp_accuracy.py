@@ -53,3 +53,30 @@ def test_unknown_setting_is_one_line_and_exit_2(capsys):
     assert _module().main(["run", "/tmp/x", "--settings", "explicit_1ms,nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: unknown setting nope")
+
+
+def test_compare_also_reads_each_run_against_its_own_engine_at_the_reference_step(tmp_path, monkeypatch):
+    acc = _module()
+    from conftest import synthetic_rollout
+
+    eps = [synthetic_rollout(m)(np.array([e])) for m in acc.MODES for e in acc.STIFFNESS]
+    batch = {k: np.concatenate([ep[k] for ep in eps]) for k in ("nodes0", "features", "state")}
+    batch["modes"] = np.array([m for m in acc.MODES for _ in acc.STIFFNESS])
+    batch["stiffness"] = np.array([e for _ in acc.MODES for e in acc.STIFFNESS])
+    own = dict(batch, features=batch["features"] + 1e-3)  # the engine's own 0.25 ms run: 1.73 mm off C
+    runs = {"explicit_1ms": batch, "explicit_0.25ms": own, "implicit_2ms_finger8": batch}
+    for name, ep in runs.items():
+        np.savez(tmp_path / f"{name}.npz", **ep)
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps({"setting": n, "impl": "jax"}) + "\n" for n in runs))
+    monkeypatch.setattr(acc.timestep, "reference", lambda mode, stiffness, setting: {
+        k: v[acc.MODES.index(mode) * len(acc.STIFFNESS) + acc.STIFFNESS.index(stiffness)] for k, v in batch.items()})
+    assert acc.own_reference("explicit_1ms", {n: {"impl": "jax"} for n in runs}) == "explicit_0.25ms"
+    assert acc.own_reference("explicit_1ms", {"explicit_1ms": {"impl": "jax"}, "explicit_0.25ms": {"impl": "warp"}}) is None
+    rows = acc.compare(str(tmp_path))
+    by = {n: [r for r in rows if r["setting"] == n] for n in runs}
+    assert all(r["own_reference"] == "explicit_0.25ms" and r["own_max_mm"] == pytest.approx(np.sqrt(3))
+               for r in by["explicit_1ms"])
+    assert all("own_max_mm" not in r for r in by["implicit_2ms_finger8"])  # its finger contact differs
+    assert all("own_max_mm" not in r for r in by["explicit_0.25ms"])  # not against itself
+    table = (tmp_path / "accuracy.md").read_text()
+    assert "| explicit_1ms | jax | 0.00 | 0.000 | 0.00 | 1.73 / 1.732 |" in table
