@@ -157,9 +157,9 @@ class Scene:
     (2 (condim - 1) rows). Elliptic, with impratio, is what holds the friction grasp; the
     pyramidal cone is measured beside it (benchmarks/timestep_accuracy.py --cone)."""
     solver: str = "newton"
-    """Constraint solver: "newton" (MuJoCo's default: a Cholesky factorisation of the dense
-    nv x nv Hessian each iteration in MuJoCo Warp, nv = 156 here) or "cg" (conjugate gradient:
-    no factorisation, more and cheaper iterations). benchmarks/timestep_accuracy.py --solver
+    """Constraint solver: "newton" (MuJoCo's default; MuJoCo Warp's Newton step factorises a
+    dense nv x nv Hessian, nv = 156 here) or "cg" (conjugate gradient: no factorisation, more
+    and cheaper iterations). benchmarks/timestep_accuracy.py --solver
     measures them side by side: CG diverges at E = 1e6 below ~300 iterations (README)."""
     iterations: int = 8
     """Constraint solver iterations."""
