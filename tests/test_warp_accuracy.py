@@ -15,14 +15,20 @@ def _module():
     return benchmark_script("warp_accuracy")
 
 
-def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch):
-    acc = _module()
+def _batch(acc) -> dict:
+    """One synthetic episode per mode and E, in the order `run` batches them."""
     from conftest import synthetic_rollout
 
     eps = [synthetic_rollout(m)(np.array([e])) for m in acc.MODES for e in acc.STIFFNESS]
     batch = {k: np.concatenate([ep[k] for ep in eps]) for k in ("nodes0", "features", "state")}
     batch["modes"] = np.array([m for m in acc.MODES for _ in acc.STIFFNESS])
     batch["stiffness"] = np.array([e for _ in acc.MODES for e in acc.STIFFNESS])
+    return batch
+
+
+def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch):
+    acc = _module()
+    batch = _batch(acc)
     shifted = dict(batch, features=batch["features"] + 2e-3)  # every node 2 mm * sqrt(3) off
     for name, ep in (("explicit_1ms", batch), ("implicit_2ms_finger8", shifted)):
         np.savez(tmp_path / f"{name}.npz", **ep)
@@ -57,12 +63,7 @@ def test_unknown_setting_is_one_line_and_exit_2(capsys):
 
 def test_compare_also_reads_each_run_against_its_own_engine_at_the_reference_step(tmp_path, monkeypatch):
     acc = _module()
-    from conftest import synthetic_rollout
-
-    eps = [synthetic_rollout(m)(np.array([e])) for m in acc.MODES for e in acc.STIFFNESS]
-    batch = {k: np.concatenate([ep[k] for ep in eps]) for k in ("nodes0", "features", "state")}
-    batch["modes"] = np.array([m for m in acc.MODES for _ in acc.STIFFNESS])
-    batch["stiffness"] = np.array([e for _ in acc.MODES for e in acc.STIFFNESS])
+    batch = _batch(acc)
     own = dict(batch, features=batch["features"] + 1e-3)  # the engine's own 0.25 ms run: 1.73 mm off C
     runs = {"explicit_1ms": batch, "explicit_0.25ms": own, "implicit_2ms_finger8": batch}
     for name, ep in runs.items():
