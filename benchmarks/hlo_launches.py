@@ -61,14 +61,11 @@ def loops(comps: dict[str, list[str]], entry: str, scale: dict[int, int] | None 
     of its body (nested loops included, plus one for the loop's predicate) and in all over the
     step (a nested loop's total counts every trip of the loops around it)."""
     scale = scale or {}
-    memo: dict[str, int] = {}
     found: list[dict] = []
 
-    def launches(comp: str, depth: int, record: bool, runs: int = 1) -> int:
+    def launches(comp: str, depth: int, runs: int = 1) -> int:
         """Launches of one run of `comp`; loops inside it are recorded with their totals over
         the `runs` times the step runs `comp`."""
-        if comp in memo and not record:
-            return memo[comp]
         total = 0
         for line in comps[comp]:
             op = opcode(line)
@@ -77,22 +74,20 @@ def loops(comps: dict[str, list[str]], entry: str, scale: dict[int, int] | None 
                 trips = int(_attr(line, r'"known_trip_count":\{"n":"(\d+)"') or 1)
                 trips = scale.get(trips, trips)
                 row = {"name": _attr(line, r'op_name="([^"]*)"') or "", "depth": depth, "trips": trips}
-                if record:
-                    found.append(row)
-                per_trip = launches(body, depth + 1, record, runs * trips) + launches(cond, depth + 1, False) + 1
+                found.append(row)
+                per_trip = launches(body, depth + 1, runs * trips) + launches(cond, depth + 1, runs * trips) + 1
                 row.update(per_trip=per_trip, total=runs * trips * per_trip)
                 total += trips * per_trip
             elif op == "conditional":
                 branches = re.findall(r"%([\w.\-]+)", _attr(line, r"branch_computations=\{([^}]*)\}") or "")
                 branches += [b for b in (_attr(line, r"true_computation=%([\w.\-]+)"),
                                          _attr(line, r"false_computation=%([\w.\-]+)")) if b]
-                total += 1 + max((launches(b, depth + 1, False) for b in branches), default=0)
+                total += 1 + max((launches(b, depth + 1, runs) for b in branches), default=0)
             elif op not in SILENT:
                 total += 1
-        memo[comp] = total
         return total
 
-    top = launches(entry, 0, True)
+    top = launches(entry, 0)
     return [{"name": "(whole step)", "depth": -1, "trips": 1, "per_trip": top, "total": top}, *found]
 
 

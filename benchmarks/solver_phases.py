@@ -24,30 +24,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-FIELDS = ("iterations", "line_search_evaluations", "nefc", "ncon")
-
-
-def episode_steps(mode: int, stiffness: float) -> np.ndarray:
-    """(physics steps, FIELDS) of one scripted episode after the settling step, C engine."""
-    from mjx_dlo import probes
-    from mjx_dlo.config import CABLE, PROBE, SCENE
-    from mjx_dlo.native import NativeSimulator
-
-    native = NativeSimulator(CABLE, SCENE, probe=PROBE)
-    plan = probes.plan(mode, CABLE, SCENE, PROBE)
-    rows, step = [], native.physics_step
-
-    def counted(data, e):
-        step(data, e)
-        n = int(data.solver_niter[0])
-        rows.append((n, int(data.solver.neval[:n].sum()), int(data.nefc), int(data.ncon)))
-
-    native.physics_step = counted
-    data, ctl = native.reset(stiffness, plan["q0"], plan["tcp0"], plan["pinned"])
-    rows.clear()  # the settling step before t = 0
-    for action in plan["actions"][:-1]:
-        native.control_step(data, ctl, stiffness, action)
-    return np.asarray(rows, np.int32)
+from mjx_dlo import timestep  # noqa: E402
+from mjx_dlo.timestep import SOLVER_FIELDS as FIELDS  # noqa: E402
 
 
 def summarise(steps: np.ndarray, steps_per_second: int, limit: int) -> list[dict]:
@@ -96,8 +74,8 @@ def main(argv=None) -> int:
     runs = {}
     for mode in args.modes:
         for e in args.stiffness:
-            runs[f"mode{mode}_E{e:g}"] = episode_steps(mode, e)
-            print(f"mode {mode}, E {e:g}: mean iterations {runs[f'mode{mode}_E{e:g}'][:, 0].mean():.2f}", flush=True)
+            one = runs[f"mode{mode}_E{e:g}"] = timestep.episode(mode, e, SCENE)["solver_steps"]
+            print(f"mode {mode}, E {e:g}: mean iterations {one[:, 0].mean():.2f}", flush=True)
     steps = np.stack(list(runs.values()))
     np.savez_compressed(os.path.join(args.out, "steps.npz"), fields=np.asarray(FIELDS), **runs)
     rows = summarise(steps, int(round(1.0 / SCENE.timestep)), SCENE.iterations)

@@ -69,14 +69,20 @@ class Setting:
 REFERENCE = Setting(REFERENCE_DT, "explicit")
 
 
+SOLVER_FIELDS = ("iterations", "line_search_evaluations", "nefc", "ncon")
+"""Columns of `episode`'s solver_steps: per physics step, Newton iterations, line-search
+evaluations, constraint rows and contacts."""
+
+
 def episode(mode: int, stiffness: float, scene: Scene, cable: Cable = CABLE, probe: Probe = PROBE) -> dict:
     """One scripted episode in the C engine: the episode's arrays plus wall_s (physics and
-    control, compiles excluded) and diverged (MuJoCo reset a bad state, or non-finite)."""
+    control, compiles excluded), solver_steps (physics steps after the settling step,
+    SOLVER_FIELDS) and diverged (MuJoCo reset a bad state, or non-finite)."""
     from mjx_dlo.native import NativeSimulator
 
     native = NativeSimulator(cable, scene, probe=probe)
     plan = probes.plan(mode, cable, scene, probe)
-    # Count the constraint solver's work and time the bending forces, per physics step.
+    # Count the constraint solver's work (SOLVER_FIELDS) and time the bending forces, per physics step.
     solver, bending_s, physics_s, physics_cpu_s = [], [0.0], [0.0], [0.0]
     physics_step, forces = native.physics_step, native._forces
 
@@ -86,7 +92,7 @@ def episode(mode: int, stiffness: float, scene: Scene, cable: Cable = CABLE, pro
         physics_s[0] += time.perf_counter() - t
         physics_cpu_s[0] += time.process_time() - c
         n = int(data.solver_niter[0])
-        solver.append((n, int(data.solver.neval[:n].sum())))
+        solver.append((n, int(data.solver.neval[:n].sum()), int(data.nefc), int(data.ncon)))
 
     def timed_forces(*args):
         t = time.perf_counter()
@@ -112,6 +118,7 @@ def episode(mode: int, stiffness: float, scene: Scene, cable: Cable = CABLE, pro
     wall = time.perf_counter() - t0
     steps = (len(plan["actions"]) - 1) * scene.substeps
     features, state = (np.stack(r) for r in zip(*records, strict=True))
+    solver_steps = np.asarray(solver, np.int32)
     bad = sum(int(data.warning[w].number) for w in
               (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL))
     return {
@@ -121,9 +128,10 @@ def episode(mode: int, stiffness: float, scene: Scene, cable: Cable = CABLE, pro
         "physics_steps": steps + scene.substeps, "bending_s": bending_s[0] * (steps + scene.substeps) / steps,
         "physics_s": physics_s[0] * (steps + scene.substeps) / steps,
         "physics_cpu_s": physics_cpu_s[0] * (steps + scene.substeps) / steps,
-        "solver_iterations": float(np.mean([n for n, _ in solver])),
-        "solver_iterations_at_limit": float(np.mean([n >= scene.iterations for n, _ in solver])),
-        "line_search_evaluations": float(np.mean([e for _, e in solver])),
+        "solver_steps": solver_steps,
+        "solver_iterations": float(solver_steps[:, 0].mean()),
+        "solver_iterations_at_limit": float((solver_steps[:, 0] >= scene.iterations).mean()),
+        "line_search_evaluations": float(solver_steps[:, 1].mean()),
         # MuJoCo resets a state only past 1e10; a rod node 1 m off its rest has diverged too.
         "diverged": bool(bad > 0 or not np.isfinite(features).all() or np.abs(features).max() > 1.0),
     }
