@@ -4,7 +4,7 @@
 #   bash benchmarks/gpu_issue5.sh graphs ENVS [PARTS]   the same with XLA's while loops and
 #                                                       conditionals in CUDA graphs (command buffers)
 #   bash benchmarks/gpu_issue5.sh episode ENVS           physics throughput over whole episodes (explicit 1 ms,
-#                                                       implicit 2 ms) beside the first second alone
+#                                                       implicit 2 ms and 2.5 ms)
 #   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput (whole episodes) with MuJoCo Warp's
 #                                                       constraint rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
@@ -15,20 +15,23 @@ source "$(dirname "$0")/gpu_env.sh" /tmp/issue5
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 case "$1" in
   parts|graphs)
-    flags=""; [ "$1" = graphs ] && flags="$GRAPH_FLAGS"
-    XLA_FLAGS="${XLA_FLAGS:-} $flags" timeout "$limit" python3 benchmarks/profile_step.py --envs "$2" --impl warp \
+    # XLA reads a flag string that does not start with "--" as a file name: no blank one.
+    [ "$1" = graphs ] && export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }$GRAPH_FLAGS"
+    timeout "$limit" python3 benchmarks/profile_step.py --envs "$2" --impl warp \
       --stages parts --parts "${3:-rollout,score,estimator,ppo}" --out "$root/$1_$2" 2>&1 \
       | grep -v "iterations limit" | tail -30
     rc=${PIPESTATUS[0]} ;;
   episode)
     # The solver's work grows after the first second (grasp, drag: benchmarks/solver_phases.py):
     # the whole 8 s episode is what datasets and training pay.
-    # RUNS: BENDING:DT_MS:SECONDS items, each given an equal share of LIMIT.
-    rc=0; runs=(${RUNS:-explicit:1:8 implicit:2:8 implicit:2:1 explicit:1:1})
+    # RUNS: BENDING:DT_MS:SECONDS[:JACOBIAN] items, each given an equal share of LIMIT. (MuJoCo Warp
+    # refuses the dense Jacobian for nv > 60: "Dense is unsupported for nv > 60 (nv = 156)".)
+    rc=0; runs=(${RUNS:-explicit:1:8 implicit:2:8 implicit:2.5:8})
     for run in "${runs[@]}"; do
-      IFS=: read -r bending dt seconds <<< "$run"
+      IFS=: read -r bending dt seconds jacobian <<< "$run"
       timeout "$((limit / ${#runs[@]}))" python3 -m mjx_dlo bench --impl warp --bending "$bending" --timestep "$dt" \
-        --envs "$2" --seconds "$seconds" --out "$root/episode.jsonl" 2>&1 | grep -v "iterations limit" | tail -1
+        --envs "$2" --seconds "$seconds" --jacobian "${jacobian:-auto}" --out "$root/episode.jsonl" 2>&1 \
+        | grep -v "iterations limit" | tail -1
       rc=$((rc | PIPESTATUS[0]))
     done ;;
   njmax)

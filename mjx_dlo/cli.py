@@ -19,6 +19,7 @@ import numpy as np
 from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, Scene, phi_from_stiffness
 from mjx_dlo.errors import InputError
 from mjx_dlo.rod import INTEGRATIONS as BENDING
+from mjx_dlo.scene import JACOBIANS
 
 
 class UsageError(Exception):
@@ -148,6 +149,9 @@ def parser() -> argparse.ArgumentParser:
                        help="bending integration, e.g. explicit,implicit")
     bench.add_argument("--timestep", type=_list(_timestep), default=(SCENE.timestep * 1e3,),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
+    bench.add_argument("--jacobian", type=_list(_choice(JACOBIANS)), default=(SCENE.jacobian,),
+                       help="constraint Jacobian layout, e.g. sparse,dense (the same physics but for rounding; "
+                            "MuJoCo Warp 3.17 refuses dense for this scene's 156 dofs)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
@@ -382,8 +386,8 @@ def bench(args) -> dict:
     if args.training:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
-        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3) for impl in args.impl
-                   for b in args.bending for dt in args.timestep for n in args.envs]
+        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j) for impl in args.impl
+                   for b in args.bending for dt in args.timestep for j in args.jacobian for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations) if args.training else \
             bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
@@ -397,10 +401,10 @@ def bench(args) -> dict:
 
 
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
-                  base: Scene = SCENE, njmax: int | None = None) -> dict:
+                  base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
-    gives every scene field but the bending integration and the time step; `njmax` MuJoCo
-    Warp's constraint rows per world (`Simulator`)."""
+    gives every scene field but the bending integration, the time step and (if given) the
+    Jacobian layout; `njmax` MuJoCo Warp's constraint rows per world (`Simulator`)."""
     import dataclasses
 
     import jax
@@ -409,8 +413,12 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     from mjx_dlo import probes
     from mjx_dlo.sim import Simulator
 
-    scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending)
-    sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax)
+    scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending,
+                                jacobian=jacobian or base.jacobian)
+    try:
+        sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax)
+    except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
+        raise InputError(f"{impl} cannot run this scene: {e}") from None
     plan = probes.plan(mode, scene=scene, probe=PROBE)
     steps = max(1, int(round(seconds * scene.control_hz)))
     stiffness = jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32)
@@ -431,7 +439,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "what": "physics", "env_steps_per_s": env_steps / wall,
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
-        "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep,
+        "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
         "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),

@@ -161,6 +161,11 @@ class Scene:
     dense nv x nv Hessian, nv = 156 here) or "cg" (conjugate gradient: no factorisation, more
     and cheaper iterations). benchmarks/timestep_accuracy.py --solver
     measures them side by side: CG diverges at E = 1e6 below ~300 iterations (README)."""
+    jacobian: str = "auto"
+    """Layout of the constraint Jacobian: "auto" (MuJoCo's choice: sparse here, nv = 156 is
+    above C MuJoCo's 60 and MuJoCo Warp's 32), "sparse" or "dense". The same physics but for
+    rounding (tests/test_physics.py); only the speed differs (`python -m mjx_dlo bench
+    --jacobian sparse,dense`). MuJoCo Warp 3.17 refuses "dense" above nv = 60."""
     iterations: int = 8
     """Constraint solver iterations."""
     ls_iterations: int = 20
@@ -242,6 +247,21 @@ class Probe:
 
 CABLE = Cable()
 SCENE = Scene()
+SCENE_FIELDS_ADDED_LATER = {"solver": "newton", "jacobian": "auto"}
+"""Scene fields added after datasets and cached references were made, with the values those
+were made at: `scene_identity` leaves them out at these values, so what exists stays valid."""
+
+
+def scene_identity(scene: Scene) -> dict:
+    """The scene's fields as a dict (JSON types aside), less SCENE_FIELDS_ADDED_LATER at
+    their original values: what a dataset or a cached reference is keyed on."""
+    fields = dataclasses.asdict(scene)
+    for name, value in SCENE_FIELDS_ADDED_LATER.items():
+        if fields[name] == value:
+            del fields[name]
+    return fields
+
+
 PANDA = Panda()
 PROBE = Probe()
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from mjx_dlo import __version__, metrics, probes
 from mjx_dlo.config import (ACTION_DIM, CABLE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
-                            STATE_DIM, phi_from_stiffness, stiffness_from_phi)
+                            STATE_DIM, phi_from_stiffness, scene_identity, stiffness_from_phi)
 from mjx_dlo.errors import DataError, InputError
 from mjx_dlo.progress import Progress
 
@@ -127,9 +127,7 @@ def identity(gen: Generation) -> dict:
     generation = dataclasses.asdict(gen)
     if generation["design"] is None:  # modes 1-3: the identity of datasets made before designs existed
         del generation["design"]
-    physics = physics_constants()
-    if physics["scene"]["solver"] == "newton":  # the identity of datasets made before the field existed
-        del physics["scene"]["solver"]
+    physics = physics_constants() | {"scene": scene_identity(SCENE) | {"substeps": SCENE.substeps}}
     return json.loads(json.dumps({"schema": SCHEMA, "generation": generation, "physics": physics}))
 
 

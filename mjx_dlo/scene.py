@@ -159,6 +159,11 @@ def add_table(spec: mujoco.MjSpec, scene: Scene = SCENE) -> None:
     )
 
 
+JACOBIANS = {"auto": mujoco.mjtJacobian.mjJAC_AUTO, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
+             "dense": mujoco.mjtJacobian.mjJAC_DENSE}
+"""`Scene.jacobian`'s names for MuJoCo's constraint-Jacobian layouts."""
+
+
 def _set_options(spec: mujoco.MjSpec, scene: Scene) -> None:
     opt = spec.option
     opt.timestep = scene.timestep
@@ -171,6 +176,9 @@ def _set_options(spec: mujoco.MjSpec, scene: Scene) -> None:
     if scene.solver not in solvers:
         raise ValueError(f"solver {scene.solver!r}: choose from {', '.join(solvers)}")
     opt.solver = solvers[scene.solver]
+    if scene.jacobian not in JACOBIANS:
+        raise ValueError(f"jacobian {scene.jacobian!r}: choose from {', '.join(JACOBIANS)}")
+    opt.jacobian = JACOBIANS[scene.jacobian]
     opt.impratio = scene.impratio
     opt.iterations = scene.iterations
     opt.ls_iterations = scene.ls_iterations

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from mjx_dlo import metrics, probes
-from mjx_dlo.config import CABLE, PROBE, SCENE, Cable, Probe, Scene
+from mjx_dlo.config import CABLE, PROBE, SCENE, Cable, Probe, Scene, scene_identity
 
 REFERENCE_DT = 2.5e-4
 """[s] The reference step: explicit bending, everything else as the scene."""
@@ -138,7 +138,7 @@ def episode(mode: int, stiffness: float, scene: Scene, cable: Cable = CABLE, pro
 
 
 def _key(mode: int, stiffness: float, scene: Scene, cable: Cable, probe: Probe) -> str:
-    fields = dataclasses.asdict(scene)
+    fields = scene_identity(scene)
     if scene.bending_integration == "explicit":  # the implicit step's settings play no part
         fields = {k: v for k, v in fields.items() if not k.startswith("bending_") or k == "bending_integration"}
     text = json.dumps([mode, stiffness, fields, dataclasses.asdict(cable),

@@ -73,10 +73,11 @@ def test_faulty_episodes_are_recorded_and_skipped(tmp_path):
         on_disk = json.load(f)
     assert on_disk["fault_policy"].startswith("record and skip") and on_disk["complete"]
     assert on_disk["identity"]["physics"]["cable"]["segments"] == 48
-    # Scene.solver came later: at its default (Newton, which every earlier dataset used) it is
-    # left out of the identity, so datasets made before it still extend.
-    assert "solver" not in on_disk["identity"]["physics"]["scene"]
-    assert data.physics_constants()["scene"]["solver"] == "newton"
+    # Scene.solver and Scene.jacobian came later: at their defaults (what every earlier dataset
+    # used) they are left out of the identity, so datasets made before them still extend.
+    for name, default in (("solver", "newton"), ("jacobian", "auto")):
+        assert name not in on_disk["identity"]["physics"]["scene"]
+        assert data.physics_constants()["scene"][name] == default
 
 
 def test_a_simulation_that_only_fails_stops_with_an_error(tmp_path):

@@ -188,3 +188,31 @@ def test_scene_solver_reaches_the_model_and_unknown_names_are_refused():
     assert cg.opt.solver == mujoco.mjtSolver.mjSOL_CG
     with pytest.raises(ValueError, match="solver 'pgs'"):
         scene.build_model(CABLE, dataclasses.replace(SCENE, solver="pgs"))
+
+
+def test_scene_jacobian_layout_changes_the_solve_not_the_physics():
+    """`Scene.jacobian` (a speed setting for MuJoCo Warp's Newton Hessian) reaches the model, and
+    the C engine's dense and sparse layouts give the same trajectory (E = 1e6, Mode 2): to float64
+    rounding through the descent, and within 0.2 mm once the pads close on the rod at t = 2 s,
+    where the stiff finger contacts amplify rounding (measured 81 um; 27 um at tolerance 1e-10)."""
+    from mjx_dlo.native import NativeSimulator
+
+    assert scene.build_model(CABLE, SCENE).opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO
+    with pytest.raises(ValueError, match="jacobian 'banded'"):
+        scene.build_model(CABLE, dataclasses.replace(SCENE, jacobian="banded"))
+    plan = probes.plan(2)
+    tracks = {}
+    for layout in ("sparse", "dense"):
+        native = NativeSimulator(scene=dataclasses.replace(SCENE, jacobian=layout))
+        assert mujoco.mj_isSparse(native.mj_model) == (layout == "sparse")
+        data, ctl = native.reset(E_HI, plan["q0"], plan["tcp0"], plan["pinned"])
+        track = []
+        for action in plan["actions"][:25]:
+            native.control_step(data, ctl, E_HI, action)
+            track.append(native.vertices(data))
+        tracks[layout] = np.stack(track)
+    # Rows k are t = (k + 1) / 10 s; the pads reach the rod at 2.1 s (gripper closing from 1.5 s).
+    touching = int(round(2.0 * SCENE.control_hz))
+    assert np.abs(tracks["sparse"] - tracks["sparse"][0]).max() > 0.003  # pressed and gripped
+    np.testing.assert_allclose(tracks["dense"][:touching], tracks["sparse"][:touching], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tracks["dense"], tracks["sparse"], rtol=0, atol=2e-4)
