@@ -1,16 +1,16 @@
 """How smoothly a setting's trajectories follow the stiffness (issue 5): the finite-difference
 sensitivity S = d features / d phi of scripted C-engine episodes at phi = 0.5, from steps h
 and h / 2, compared as the identifiability study's step check does
-(`mjx_dlo.identifiability.disagreement`). A time step may keep node positions within 1 mm of the
-reference and still make the response to E rough (contacts switching at thresholds that the
-step moves), which is what the Fisher information, the Cramer-Rao bounds and probe design are
-computed from.
+(`mjx_dlo.identifiability.disagreement`). A setting may keep node positions within 1 mm of the
+reference and still make their response to E rough, and S is what the Fisher information, the
+Cramer-Rao bounds and probe design are computed from.
 
     python benchmarks/fd_smoothness.py OUT_DIR [--settings explicit_1ms,implicit_2ms_finger8]
         [--modes 2] [--probe full|short]
 
-Settings are `benchmarks/warp_accuracy.py`'s names. OUT_DIR/rows.jsonl: one row per setting and
-mode; episodes are cached under OUT_DIR/cache.
+Settings are `benchmarks/warp_accuracy.py`'s names and eight more (SETTINGS). OUT_DIR/rows.jsonl:
+one row per setting and mode (appended), OUT_DIR/table.md all of them; episodes are cached under
+OUT_DIR/cache.
 """
 
 from __future__ import annotations
@@ -29,8 +29,25 @@ from mjx_dlo import identifiability  # noqa: E402
 from mjx_dlo.cli import UsageError, _list, _mode, _Parser  # noqa: E402
 from mjx_dlo.config import PROBE, SHORT_PROBE  # noqa: E402
 
-from warp_accuracy import SETTINGS  # noqa: E402
+from mjx_dlo.timestep import Setting  # noqa: E402
+from warp_accuracy import FINGER_8MS, SETTINGS as WARP_SETTINGS  # noqa: E402
 
+SETTINGS = WARP_SETTINGS | {
+    # Which part of implicit 2 ms makes the response rough: the step, or the implicit scheme's
+    # lagged other forces, or its exact (indefinite) Hessian. Explicit bending at 2 ms diverges
+    # at E = 1e6 but is stable at phi = 0.5 (E = 1e5, omega dt = 0.75): the step without the
+    # implicit scheme.
+    "explicit_2ms_finger8": Setting(2e-3, "explicit", finger_solref=FINGER_8MS),
+    "implicit_1ms_finger8": Setting(1e-3, "implicit", finger_solref=FINGER_8MS),
+    "implicit_2ms_finger8_unlagged": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, lagged=False),
+    "implicit_2ms_finger8_gauss_newton": Setting(2e-3, "implicit", hessian="gauss_newton", finger_solref=FINGER_8MS),
+    # The table contact's 5 ms time constant is 2.5 steps at 2 ms (MuJoCo's floor is 2).
+    "implicit_2ms_finger8_table10": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, table_solref=(0.010, 1.0)),
+    "explicit_1ms_finger8_table10": Setting(1e-3, "explicit", finger_solref=FINGER_8MS, table_solref=(0.010, 1.0)),
+    "implicit_2ms_finger8_table20": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, table_solref=(0.020, 1.0)),
+    "implicit_2ms_finger16_table10": Setting(2e-3, "implicit", finger_solref=(0.016, 1.0), table_solref=(0.010, 1.0)),
+}
+"""warp_accuracy's named settings and eight more (C engine only)."""
 PHI = 0.5
 
 
@@ -44,6 +61,20 @@ def check(name: str, mode: int, probe, cache: str, h: float = identifiability.DE
             "relative_total": d["relative_total"], "fisher_ratio_half_over_h": d["fisher_ratio"],
             "flagged_steps": len(d["flagged_steps"]), "flagged_phases": d["flagged_phases"],
             "fisher_h": float((s_h * s_h).sum())}
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown, one line per setting (its modes side by side, in the order measured)."""
+    lines = ["| setting | modes | norm(S(h/2) - S(h)) / norm(S(h)) [%] | Fisher ratio h/2 over h | records flagged |",
+             "|---|---|---|---|---|"]
+    for name in dict.fromkeys(r["setting"] for r in rows):
+        sel = sorted((r for r in rows if r["setting"] == name), key=lambda r: r["mode"])
+        def join(fmt: str, key: str, scale: float = 1.0) -> str:
+            return " / ".join(fmt.format(scale * r[key]) for r in sel)
+
+        lines.append(f"| {name} | {join('{:g}', 'mode')} | {join('{:.1f}', 'relative_total', 100.0)} "
+                     f"| {join('{:.2f}', 'fisher_ratio_half_over_h')} | {join('{:g}', 'flagged_steps')} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
@@ -70,6 +101,10 @@ def main(argv=None) -> int:
             print(json.dumps(row), flush=True)
             with open(os.path.join(args.out, "rows.jsonl"), "a") as f:
                 f.write(json.dumps(row) + "\n")
+    with open(os.path.join(args.out, "rows.jsonl")) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    with open(os.path.join(args.out, "table.md"), "w") as f:
+        f.write(table(rows))
     return 0
 
 

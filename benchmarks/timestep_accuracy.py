@@ -3,7 +3,8 @@ C engine: node error against an explicit 0.25 ms reference (`mjx_dlo.timestep`),
 and wall time per 8 s episode, for every mode and E in {1e4, 1e5, 1e6}.
 
     python benchmarks/timestep_accuracy.py OUT_DIR [--dts 0.5,1,2,2.5,4] [--integrations explicit,implicit]
-        [--modes 1,2,3] [--stiffness 1e4,1e5,1e6] [--hessian exact] [--finger-solref-2dt]
+        [--modes 1,2,3] [--stiffness 1e4,1e5,1e6] [--hessian exact]
+        [--finger-solref-2dt | --finger-solref S] [--table-solref S]
         [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--solver cg] [--tag NAME]
     python benchmarks/timestep_accuracy.py OUT_DIR --plot     # figure and summary from rows.jsonl
 
@@ -43,8 +44,9 @@ def run(args) -> None:
         with open(path) as f:
             done = {_row_key(json.loads(line)) for line in f if line.strip()}
     fixed_finger = (args.finger_solref, 1.0) if args.finger_solref else None
-    # A fixed finger time constant is the physics: the reference gets it too.
-    ref_setting = timestep.Setting(timestep.REFERENCE_DT, "explicit", finger_solref=fixed_finger)
+    table = (args.table_solref, 1.0) if args.table_solref else None
+    # A fixed contact time constant is the physics: the reference gets it too.
+    ref_setting = timestep.Setting(timestep.REFERENCE_DT, "explicit", finger_solref=fixed_finger, table_solref=table)
     for mode in [int(m) for m in args.modes.split(",")]:
         for e in _floats(args.stiffness):
             for dt_ms in _floats(args.dts):
@@ -53,7 +55,8 @@ def run(args) -> None:
                     finger = (2 * dt, 1.0) if args.finger_solref_2dt else fixed_finger
                     setting = timestep.Setting(
                         dt, integration, args.hessian, theta=args.theta, gamma=args.gamma, lagged=args.lagged,
-                        finger_solref=finger, iterations=args.iterations, ls_iterations=args.ls_iterations,
+                        finger_solref=finger, table_solref=table, iterations=args.iterations,
+                        ls_iterations=args.ls_iterations,
                         tolerance=args.tolerance, cone=args.cone, solver=args.solver,
                     )
                     probe_row = setting.label() | {"mode": mode, "stiffness": e, "tag": args.tag}
@@ -138,8 +141,8 @@ def plot(out: str) -> None:
 
 def _variant(r: dict) -> str:
     parts = [r["integration"]]
-    for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "iterations", "ls_iterations", "tolerance",
-              "cone", "solver"):
+    for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "table_solref", "iterations", "ls_iterations",
+              "tolerance", "cone", "solver"):
         v = r.get(k)
         if v is None or (k == "hessian" and v == "exact"):
             continue
@@ -187,6 +190,8 @@ def main(argv=None) -> int:
                    help="finger contact time constant 2 dt (the reference keeps the scene's)")
     p.add_argument("--finger-solref", type=float,
                    help="finger contact time constant [s] for every run and the reference")
+    p.add_argument("--table-solref", type=float,
+                   help="cable-table contact time constant [s] for every run and the reference")
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--tolerance", type=float)

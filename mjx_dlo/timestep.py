@@ -43,6 +43,7 @@ class Setting:
     gamma: float | None = None
     lagged: bool | None = None
     finger_solref: tuple[float, float] | None = None
+    table_solref: tuple[float, float] | None = None
     iterations: int | None = None
     ls_iterations: int | None = None
     tolerance: float | None = None
@@ -54,7 +55,7 @@ class Setting:
         for name, field in (("theta", "bending_theta"), ("gamma", "bending_gamma"), ("lagged", "bending_lagged_forces")):
             if getattr(self, name) is not None:
                 changes[field] = getattr(self, name)
-        for name in ("finger_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver"):
+        for name in ("finger_solref", "table_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver"):
             if getattr(self, name) is not None:
                 changes[name] = getattr(self, name)
         scene = dataclasses.replace(base, **changes)
