@@ -30,7 +30,7 @@ from mjx_dlo.cli import UsageError, _list, _mode, _Parser  # noqa: E402
 from mjx_dlo.config import PROBE, SHORT_PROBE  # noqa: E402
 
 from mjx_dlo.timestep import Setting  # noqa: E402
-from warp_accuracy import FINGER_8MS, SETTINGS as WARP_SETTINGS  # noqa: E402
+from warp_accuracy import FINGER_8MS, SETTINGS as WARP_SETTINGS, setting_list  # noqa: E402
 
 SETTINGS = WARP_SETTINGS | {
     # Which part of implicit 2 ms makes the response rough: the step, or the implicit scheme's
@@ -80,7 +80,8 @@ def table(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out")
-    p.add_argument("--settings", default="explicit_1ms,implicit_2ms_finger8", help=f"of {', '.join(SETTINGS)}")
+    p.add_argument("--settings", type=setting_list(SETTINGS), default="explicit_1ms,implicit_2ms_finger8",
+                   help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--modes", type=_list(_mode), default=(2,))
     p.add_argument("--probe", choices=("full", "short"), default="full")
     try:
@@ -88,14 +89,9 @@ def main(argv=None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    names = [s for s in args.settings.split(",") if s]
-    unknown = [s for s in names if s not in SETTINGS]
-    if unknown:
-        print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
-        return 2
     probe = PROBE if args.probe == "full" else SHORT_PROBE
     os.makedirs(args.out, exist_ok=True)
-    for name in names:
+    for name in args.settings:
         for mode in args.modes:
             row = check(name, mode, probe, os.path.join(args.out, "cache"))
             print(json.dumps(row), flush=True)

@@ -47,6 +47,17 @@ SETTINGS = {
 """Named trial settings (the scene's values where a field is not given)."""
 
 
+def setting_list(settings: dict):
+    """An argparse type: comma-separated names of `settings`, an unknown one refused."""
+    def parse(text: str) -> list[str]:
+        names = [s for s in text.split(",") if s]
+        unknown = [s for s in names if s not in settings]
+        if unknown:
+            raise argparse.ArgumentTypeError(f"unknown setting {', '.join(unknown)}: choose from {', '.join(settings)}")
+        return names
+    return parse
+
+
 def _plans(scene, modes, repeat: int) -> dict[str, np.ndarray]:
     """One plan per episode: each mode's plan (built once) for `repeat` episodes in a row."""
     from mjx_dlo import probes
@@ -169,7 +180,8 @@ def main(argv=None) -> int:
     p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("what", choices=("run", "compare"))
     p.add_argument("out")
-    p.add_argument("--settings", default=",".join(SETTINGS), help=f"comma-separated, of {', '.join(SETTINGS)}")
+    p.add_argument("--settings", type=setting_list(SETTINGS), default=",".join(SETTINGS),
+                   help=f"comma-separated, of {', '.join(SETTINGS)}")
     p.add_argument("--impl", default="warp", choices=("auto", "jax", "warp"))
     p.add_argument("--modes", type=_list(_mode), default=MODES, help="modes of the batch (each at every --stiffness)")
     p.add_argument("--stiffness", type=_list(_stiffness), default=STIFFNESS, help="E [Pa] of the batch")
@@ -184,13 +196,8 @@ def main(argv=None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    names = [s for s in args.settings.split(",") if s]
-    unknown = [s for s in names if s not in SETTINGS]
-    if unknown:
-        print(f"error: unknown setting {', '.join(unknown)}: choose from {', '.join(SETTINGS)}", file=sys.stderr)
-        return 2
     if args.what == "run":
-        run(args.out, names, args.impl, args.bench_envs, args.njmax, args.modes, args.stiffness, args.bench_seconds)
+        run(args.out, args.settings, args.impl, args.bench_envs, args.njmax, args.modes, args.stiffness, args.bench_seconds)
     else:
         compare(args.out)
     return 0

@@ -191,10 +191,11 @@ def test_scene_solver_reaches_the_model_and_unknown_names_are_refused():
 
 
 def test_scene_jacobian_layout_changes_the_solve_not_the_physics():
-    """`Scene.jacobian` (a speed setting for MuJoCo Warp's Newton Hessian) reaches the model, and
-    the C engine's dense and sparse layouts give the same trajectory (E = 1e6, Mode 2): to float64
-    rounding through the descent, and within 0.2 mm once the pads close on the rod at t = 2 s,
-    where the stiff finger contacts amplify rounding (measured 81 um; 27 um at tolerance 1e-10)."""
+    """`Scene.jacobian` (a speed setting: the C engine and MJX's JAX implementation take both
+    layouts, MuJoCo Warp 3.17 only sparse for nv > 60) reaches the model, and the C engine's
+    dense and sparse layouts give the same trajectory (E = 1e6, Mode 2): to float64 rounding
+    through the descent, and within 0.2 mm once the pads close on the rod at t = 2 s, where the
+    stiff finger contacts amplify rounding (measured 81 um; 27 um at tolerance 1e-10)."""
     from mjx_dlo.native import NativeSimulator
 
     assert scene.build_model(CABLE, SCENE).opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO

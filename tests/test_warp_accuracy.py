@@ -58,7 +58,7 @@ def test_compare_reads_each_episode_against_its_reference(tmp_path, monkeypatch)
 def test_unknown_setting_is_one_line_and_exit_2(capsys):
     assert _module().main(["run", "/tmp/x", "--settings", "explicit_1ms,nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: unknown setting nope")
+    assert len(err) == 1 and err[0].startswith("error: argument --settings: unknown setting nope")
 
 
 def test_compare_also_reads_each_run_against_its_own_engine_at_the_reference_step(tmp_path, monkeypatch):
