@@ -8,7 +8,7 @@ Cramer-Rao bounds and probe design are computed from.
     python benchmarks/fd_smoothness.py OUT_DIR [--settings explicit_1ms,implicit_2ms_finger8]
         [--modes 2] [--probe full|short]
 
-Settings are `benchmarks/warp_accuracy.py`'s names and eight more (SETTINGS). OUT_DIR/rows.jsonl:
+Settings are `benchmarks/warp_accuracy.py`'s names and seven more (SETTINGS). OUT_DIR/rows.jsonl:
 one row per setting and mode (appended), OUT_DIR/table.md all of them; episodes are cached under
 OUT_DIR/cache.
 """
@@ -30,7 +30,7 @@ from mjx_dlo.cli import UsageError, _list, _mode, _Parser  # noqa: E402
 from mjx_dlo.config import PROBE, SHORT_PROBE  # noqa: E402
 
 from mjx_dlo.timestep import Setting  # noqa: E402
-from warp_accuracy import FINGER_8MS, SETTINGS as WARP_SETTINGS, setting_list  # noqa: E402
+from warp_accuracy import FINGER_8MS, SETTINGS as WARP_SETTINGS, TABLE_10MS, setting_list  # noqa: E402
 
 SETTINGS = WARP_SETTINGS | {
     # Which part of implicit 2 ms makes the response rough: the step, or the implicit scheme's
@@ -41,13 +41,13 @@ SETTINGS = WARP_SETTINGS | {
     "implicit_1ms_finger8": Setting(1e-3, "implicit", finger_solref=FINGER_8MS),
     "implicit_2ms_finger8_unlagged": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, lagged=False),
     "implicit_2ms_finger8_gauss_newton": Setting(2e-3, "implicit", hessian="gauss_newton", finger_solref=FINGER_8MS),
-    # The table contact's 5 ms time constant is 2.5 steps at 2 ms (MuJoCo's floor is 2).
-    "implicit_2ms_finger8_table10": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, table_solref=(0.010, 1.0)),
-    "explicit_1ms_finger8_table10": Setting(1e-3, "explicit", finger_solref=FINGER_8MS, table_solref=(0.010, 1.0)),
+    # The table contact's 5 ms time constant is 2.5 steps at 2 ms (MuJoCo's floor is 2); warp_accuracy
+    # has implicit_2ms_finger8_table10.
+    "explicit_1ms_finger8_table10": Setting(1e-3, "explicit", finger_solref=FINGER_8MS, table_solref=TABLE_10MS),
     "implicit_2ms_finger8_table20": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, table_solref=(0.020, 1.0)),
-    "implicit_2ms_finger16_table10": Setting(2e-3, "implicit", finger_solref=(0.016, 1.0), table_solref=(0.010, 1.0)),
+    "implicit_2ms_finger16_table10": Setting(2e-3, "implicit", finger_solref=(0.016, 1.0), table_solref=TABLE_10MS),
 }
-"""warp_accuracy's named settings and eight more (C engine only)."""
+"""warp_accuracy's named settings and seven more (C engine only)."""
 PHI = 0.5
 
 

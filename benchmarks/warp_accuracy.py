@@ -34,6 +34,7 @@ from mjx_dlo.timestep import Setting  # noqa: E402
 MODES = (1, 2, 3)
 STIFFNESS = (1e4, 1e5, 1e6)
 FINGER_8MS = (0.008, 1.0)
+TABLE_10MS = (0.010, 1.0)
 SETTINGS = {
     "explicit_0.25ms": Setting(timestep.REFERENCE_DT, "explicit"),
     "explicit_0.25ms_finger8": Setting(timestep.REFERENCE_DT, "explicit", finger_solref=FINGER_8MS),
@@ -43,6 +44,10 @@ SETTINGS = {
     "implicit_2ms_finger8_it16": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, iterations=16),
     "implicit_2ms_finger8_tol1e-4": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, tolerance=1e-4),
     "implicit_2.5ms_finger8": Setting(2.5e-3, "implicit", finger_solref=FINGER_8MS),
+    # The candidate for a 2 ms default (README: a 10 ms table contact smooths the response to E).
+    "explicit_0.25ms_finger8_table10": Setting(timestep.REFERENCE_DT, "explicit", finger_solref=FINGER_8MS,
+                                               table_solref=TABLE_10MS),
+    "implicit_2ms_finger8_table10": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, table_solref=TABLE_10MS),
 }
 """Named trial settings (the scene's values where a field is not given)."""
 
@@ -112,7 +117,8 @@ def _runs(out: str) -> dict[str, dict]:
 
 def own_reference(name: str, runs: dict) -> str | None:
     """The run in `runs` that is `name`'s setting at the reference time step in the same engine
-    (explicit 0.25 ms, same finger contact, same njmax), if there is one and it is not `name`."""
+    (explicit 0.25 ms, same finger and table contacts, same njmax), if there is one and it is not
+    `name`."""
     base, _, njmax = name.partition("@")
     setting = SETTINGS[base]
     for other in runs:
@@ -120,7 +126,8 @@ def own_reference(name: str, runs: dict) -> str | None:
         ref = SETTINGS[other_base]
         if (other != name and other_njmax == njmax and runs[other]["impl"] == runs[name]["impl"]
                 and (ref.timestep, ref.integration) == (timestep.REFERENCE_DT, "explicit")
-                and ref.finger_solref == setting.finger_solref and ref.iterations is None and ref.tolerance is None):
+                and (ref.finger_solref, ref.table_solref) == (setting.finger_solref, setting.table_solref)
+                and ref.iterations is None and ref.tolerance is None):
             return other
     return None
 
@@ -138,7 +145,8 @@ def compare(out: str) -> list[dict]:
     rows = []
     for name in runs:
         setting = SETTINGS[name.split("@")[0]]
-        ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref)
+        ref_setting = Setting(timestep.REFERENCE_DT, "explicit", finger_solref=setting.finger_solref,
+                              table_solref=setting.table_solref)
         ep = episodes(name)
         own_name = own_reference(name, runs)
         own = episodes(own_name) if own_name else None

@@ -73,6 +73,11 @@ def test_compare_also_reads_each_run_against_its_own_engine_at_the_reference_ste
         k: v[acc.MODES.index(mode) * len(acc.STIFFNESS) + acc.STIFFNESS.index(stiffness)] for k, v in batch.items()})
     assert acc.own_reference("explicit_1ms", {n: {"impl": "jax"} for n in runs}) == "explicit_0.25ms"
     assert acc.own_reference("explicit_1ms", {"explicit_1ms": {"impl": "jax"}, "explicit_0.25ms": {"impl": "warp"}}) is None
+    # The own reference has the run's contacts: finger and table.
+    contacts = {n: {"impl": "warp"} for n in ("implicit_2ms_finger8_table10", "explicit_0.25ms_finger8",
+                                             "explicit_0.25ms_finger8_table10", "implicit_2ms_finger8")}
+    assert acc.own_reference("implicit_2ms_finger8_table10", contacts) == "explicit_0.25ms_finger8_table10"
+    assert acc.own_reference("implicit_2ms_finger8", contacts) == "explicit_0.25ms_finger8"
     rows = acc.compare(str(tmp_path))
     by = {n: [r for r in rows if r["setting"] == n] for n in runs}
     assert all(r["own_reference"] == "explicit_0.25ms" and r["own_max_mm"] == pytest.approx(np.sqrt(3))
