@@ -20,12 +20,11 @@ import json
 import os
 import sys
 
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # warp_accuracy's named settings
 
-from mjx_dlo import identifiability  # noqa: E402
+from mjx_dlo import identifiability, probes  # noqa: E402
 from mjx_dlo.cli import UsageError, _list, _mode, _Parser  # noqa: E402
 from mjx_dlo.config import PROBE, SHORT_PROBE  # noqa: E402
 
@@ -52,28 +51,25 @@ PHI = 0.5
 
 
 def check(name: str, mode: int, probe, cache: str, h: float = identifiability.DEFAULT_H) -> dict:
-    """The h versus h / 2 disagreement of one setting's sensitivity at phi = 0.5."""
-    episodes = identifiability.NativeEpisodes(cache, scene=SETTINGS[name].scene(), probe=probe)
-    s_h, s_half = episodes.sensitivity(mode, PHI, h), episodes.sensitivity(mode, PHI, h / 2)
-    times = np.arange(s_h.shape[0]) / episodes.sim.scene.control_hz
-    d = identifiability.disagreement(s_half, s_h, times, probe=probe)
-    return {"setting": name, "mode": mode, "phi": PHI, "h": h, "probe_s": probe.duration,
-            "relative_total": d["relative_total"], "fisher_ratio_half_over_h": d["fisher_ratio"],
-            "flagged_steps": len(d["flagged_steps"]), "flagged_phases": d["flagged_phases"],
-            "fisher_h": float((s_h * s_h).sum())}
+    """The h versus h / 2 disagreement of one setting's sensitivity at phi = 0.5
+    (`identifiability.difference_step_check`)."""
+    scene = SETTINGS[name].scene()
+    episodes = identifiability.NativeEpisodes(cache, scene=scene, probe=probe)
+    d = identifiability.difference_step_check(episodes, mode, PHI, h, probes.times(probe, scene), probe)
+    return {"setting": name, "mode": mode, "probe_s": probe.duration, **d, "flagged_steps": len(d["flagged_steps"])}
 
 
 def table(rows: list[dict]) -> str:
     """Markdown, one line per setting (its modes side by side, in the order measured)."""
     lines = ["| setting | modes | norm(S(h/2) - S(h)) / norm(S(h)) [%] | Fisher ratio h/2 over h | records flagged |",
              "|---|---|---|---|---|"]
+    def join(sel: list[dict], fmt: str, key: str, scale: float = 1.0) -> str:
+        return " / ".join(fmt.format(scale * r[key]) for r in sel)
+
     for name in dict.fromkeys(r["setting"] for r in rows):
         sel = sorted((r for r in rows if r["setting"] == name), key=lambda r: r["mode"])
-        def join(fmt: str, key: str, scale: float = 1.0) -> str:
-            return " / ".join(fmt.format(scale * r[key]) for r in sel)
-
-        lines.append(f"| {name} | {join('{:g}', 'mode')} | {join('{:.1f}', 'relative_total', 100.0)} "
-                     f"| {join('{:.2f}', 'fisher_ratio_half_over_h')} | {join('{:g}', 'flagged_steps')} |")
+        lines.append(f"| {name} | {join(sel, '{:g}', 'mode')} | {join(sel, '{:.1f}', 'relative_total', 100.0)} "
+                     f"| {join(sel, '{:.2f}', 'fisher_ratio_half_over_h')} | {join(sel, '{:g}', 'flagged_steps')} |")
     return "\n".join(lines) + "\n"
 
 

@@ -24,6 +24,7 @@ import sys
 import numpy as np
 
 from mjx_dlo import timestep
+from mjx_dlo.scene import OPTIONS
 
 
 def _floats(text):
@@ -195,8 +196,8 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int)
     p.add_argument("--ls-iterations", type=int)
     p.add_argument("--tolerance", type=float)
-    p.add_argument("--cone", choices=("elliptic", "pyramidal"))
-    p.add_argument("--solver", choices=("newton", "cg"))
+    p.add_argument("--cone", choices=tuple(OPTIONS["cone"]))
+    p.add_argument("--solver", choices=tuple(OPTIONS["solver"]))
     p.add_argument("--tag", default="main", help="a name for this group of rows")
     p.add_argument("--plot", action="store_true")
     p.add_argument("--spectrum", action="store_true",

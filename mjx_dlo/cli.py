@@ -19,7 +19,7 @@ import numpy as np
 from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, Scene, phi_from_stiffness
 from mjx_dlo.errors import InputError
 from mjx_dlo.rod import INTEGRATIONS as BENDING
-from mjx_dlo.scene import JACOBIANS
+from mjx_dlo.scene import OPTIONS
 
 
 class UsageError(Exception):
@@ -149,7 +149,7 @@ def parser() -> argparse.ArgumentParser:
                        help="bending integration, e.g. explicit,implicit")
     bench.add_argument("--timestep", type=_list(_timestep), default=(SCENE.timestep * 1e3,),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
-    bench.add_argument("--jacobian", type=_list(_choice(JACOBIANS)), default=(SCENE.jacobian,),
+    bench.add_argument("--jacobian", type=_list(_choice(OPTIONS["jacobian"])), default=(SCENE.jacobian,),
                        help="constraint Jacobian layout, e.g. sparse,dense (the same physics but for rounding; "
                             "MuJoCo Warp 3.17 refuses dense for this scene's 156 dofs)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,

@@ -182,6 +182,16 @@ def disagreement(candidate: np.ndarray, reference: np.ndarray, times: np.ndarray
     }
 
 
+def difference_step_check(native: "NativeEpisodes", mode: int, phi: float, h: float, times: np.ndarray,
+                          probe: Probe = PROBE) -> dict:
+    """The difference step checked at one point: S from h and from h / 2 (2 more episodes)."""
+    s_h, s_half = native.sensitivity(mode, phi, h), native.sensitivity(mode, phi, h / 2)
+    d = disagreement(s_half, s_h, times, probe=probe)
+    return {"phi": phi, "h": h, "h_half": h / 2, "relative_total": d["relative_total"],
+            "fisher_ratio_half_over_h": d["fisher_ratio"], "flagged_steps": d["flagged_steps"],
+            "flagged_phases": d["flagged_phases"], "fisher_h": fisher_information(s_h, 1.0)}
+
+
 # -- engines -------------------------------------------------------------------------------
 def config_key(*parts) -> str:
     """A short hash of everything that defines an episode (dataclasses and plain values)."""
@@ -452,12 +462,9 @@ def study(out: str, modes=(1, 2, 3), method: str = "fd", points: int = 9, sigma:
             # The difference step checked at one point (2 more episodes): the first mode, the
             # middle of the grid.
             mid = float(grid[len(grid) // 2])
-            s_h, s_half = native.sensitivity(mode, mid, h), native.sensitivity(mode, mid, h / 2)
-            d = disagreement(s_half, s_h, times, probe=probe)
-            report["step_check"] = {"phi": mid, "h": h, "h_half": h / 2, "relative_total": d["relative_total"],
-                                    "fisher_ratio_half_over_h": d["fisher_ratio"],
-                                    "flagged_steps": d["flagged_steps"]}
-            log(f"mode {mode} step check at phi {mid:.3f}: |S(h/2) - S(h)| / |S(h)| = {d['relative_total']:.3f}")
+            report["step_check"] = difference_step_check(native, mode, mid, h, times, probe)
+            log(f"mode {mode} step check at phi {mid:.3f}: |S(h/2) - S(h)| / |S(h)| = "
+                f"{report['step_check']['relative_total']:.3f}")
         result["modes"][str(mode)] = report
         write_json(path, result)
     result["complete"] = True

@@ -159,26 +159,25 @@ def add_table(spec: mujoco.MjSpec, scene: Scene = SCENE) -> None:
     )
 
 
-JACOBIANS = {"auto": mujoco.mjtJacobian.mjJAC_AUTO, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
-             "dense": mujoco.mjtJacobian.mjJAC_DENSE}
-"""`Scene.jacobian`'s names for MuJoCo's constraint-Jacobian layouts."""
+OPTIONS = {
+    "cone": {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL},
+    "solver": {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG},
+    "jacobian": {"auto": mujoco.mjtJacobian.mjJAC_AUTO, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE,
+                 "dense": mujoco.mjtJacobian.mjJAC_DENSE},
+}
+"""The Scene fields that name a MuJoCo option (`Scene.cone`, `.solver`, `.jacobian`): their names
+for MuJoCo's values."""
 
 
 def _set_options(spec: mujoco.MjSpec, scene: Scene) -> None:
     opt = spec.option
     opt.timestep = scene.timestep
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    cones = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
-    if scene.cone not in cones:
-        raise ValueError(f"cone {scene.cone!r}: choose from {', '.join(cones)}")
-    opt.cone = cones[scene.cone]
-    solvers = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
-    if scene.solver not in solvers:
-        raise ValueError(f"solver {scene.solver!r}: choose from {', '.join(solvers)}")
-    opt.solver = solvers[scene.solver]
-    if scene.jacobian not in JACOBIANS:
-        raise ValueError(f"jacobian {scene.jacobian!r}: choose from {', '.join(JACOBIANS)}")
-    opt.jacobian = JACOBIANS[scene.jacobian]
+    for field, names in OPTIONS.items():
+        name = getattr(scene, field)
+        if name not in names:
+            raise ValueError(f"{field} {name!r}: choose from {', '.join(names)}")
+        setattr(opt, field, names[name])
     opt.impratio = scene.impratio
     opt.iterations = scene.iterations
     opt.ls_iterations = scene.ls_iterations
