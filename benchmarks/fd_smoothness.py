@@ -48,6 +48,9 @@ SETTINGS = WARP_SETTINGS | {
 }
 """warp_accuracy's named settings and seven more (C engine only)."""
 PHI = 0.5
+ONE_SIDED_H = 0.05
+"""Probe design's one-sided difference step (tests/test_design.py compares its forward and
+backward Fisher information at phi 0.5 +- 0.05)."""
 
 
 def check(name: str, mode: int, probe, cache: str, h: float = identifiability.DEFAULT_H) -> dict:
@@ -56,20 +59,27 @@ def check(name: str, mode: int, probe, cache: str, h: float = identifiability.DE
     scene = SETTINGS[name].scene()
     episodes = identifiability.NativeEpisodes(cache, scene=scene, probe=probe)
     d = identifiability.difference_step_check(episodes, mode, PHI, h, probes.times(probe, scene), probe)
-    return {"setting": name, "mode": mode, "probe_s": probe.duration, **d, "flagged_steps": len(d["flagged_steps"])}
+    f0, up, down = (episodes.features(mode, PHI + s * ONE_SIDED_H) for s in (0, 1, -1))
+    forward, backward = (identifiability.fisher_information(identifiability.central_difference(a, b, ONE_SIDED_H / 2), 1.0)
+                         for a, b in ((up, f0), (f0, down)))
+    return {"setting": name, "mode": mode, "probe_s": probe.duration, **d, "flagged_steps": len(d["flagged_steps"]),
+            "forward_over_backward": float(forward / backward)}
 
 
 def table(rows: list[dict]) -> str:
     """Markdown, one line per setting (its modes side by side, in the order measured)."""
-    lines = ["| setting | modes | norm(S(h/2) - S(h)) / norm(S(h)) [%] | Fisher ratio h/2 over h | records flagged |",
-             "|---|---|---|---|---|"]
+    lines = ["| setting | probe [s] | modes | norm(S(h/2) - S(h)) / norm(S(h)) [%] | Fisher ratio h/2 over h "
+             "| records flagged | one-sided Fisher, forward over backward |",
+             "|---|---|---|---|---|---|---|"]
     def join(sel: list[dict], fmt: str, key: str, scale: float = 1.0) -> str:
         return " / ".join(fmt.format(scale * r[key]) for r in sel)
 
-    for name in dict.fromkeys(r["setting"] for r in rows):
-        sel = sorted((r for r in rows if r["setting"] == name), key=lambda r: r["mode"])
-        lines.append(f"| {name} | {join(sel, '{:g}', 'mode')} | {join(sel, '{:.1f}', 'relative_total', 100.0)} "
-                     f"| {join(sel, '{:.2f}', 'fisher_ratio_half_over_h')} | {join(sel, '{:g}', 'flagged_steps')} |")
+    for name, probe_s in dict.fromkeys((r["setting"], r["probe_s"]) for r in rows):
+        sel = sorted((r for r in rows if r["setting"] == name and r["probe_s"] == probe_s), key=lambda r: r["mode"])
+        one_sided = " / ".join(f"{r['forward_over_backward']:.2f}" if "forward_over_backward" in r else "-" for r in sel)
+        lines.append(f"| {name} | {probe_s:g} | {join(sel, '{:g}', 'mode')} | {join(sel, '{:.1f}', 'relative_total', 100.0)} "
+                     f"| {join(sel, '{:.2f}', 'fisher_ratio_half_over_h')} | {join(sel, '{:g}', 'flagged_steps')} "
+                     f"| {one_sided} |")
     return "\n".join(lines) + "\n"
 
 

@@ -7,6 +7,9 @@
 #                                                       implicit 2 ms and 2.5 ms)
 #   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput (whole episodes) with MuJoCo Warp's
 #                                                       constraint rows at the old bound (1,246) and the exact one
+#   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS]
+#                                                       MuJoCo Warp's step timed by function and by solver
+#                                                       setting from C-engine states (benchmarks/warp_profile.py)
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
@@ -45,6 +48,10 @@ case "$1" in
         rc=$((rc | PIPESTATUS[0]))
       done
     done ;;
+  profile)
+    timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" --mjx \
+      ${3:+--settings "$3"} ${4:+--variants "$4"} 2>&1 | grep -v "iterations limit" | tail -60
+    rc=${PIPESTATUS[0]} ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
       ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20

@@ -94,7 +94,7 @@ def plot(out: str) -> None:
 
     with open(os.path.join(out, "rows.jsonl")) as f:
         rows = [json.loads(line) for line in f if line.strip()]
-    tags = [t for t in PANELS if any(r.get("tag") == t for r in rows)]
+    tags = list(dict.fromkeys(r.get("tag") for r in rows))  # every group, in the order measured
     summary = {}
     fig, axes = plt.subplots(len(tags), 3, figsize=(15, 4.2 * len(tags)), squeeze=False)
     styles = {"explicit": "--", "implicit": "-"}
@@ -130,7 +130,7 @@ def plot(out: str) -> None:
             ax.set_yscale("log")
             ax.axhline(1.0, color="k", lw=0.8)
         row_axes[0].legend(fontsize=7)
-        row_axes[0].text(0.0, 1.12, PANELS[tag], transform=row_axes[0].transAxes, fontsize=10, weight="bold")
+        row_axes[0].text(0.0, 1.12, PANELS.get(tag, tag), transform=row_axes[0].transAxes, fontsize=10, weight="bold")
     fig.suptitle("Node error against an explicit 0.25 ms reference (diverged runs clipped at 1 m)")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "timestep_accuracy.png"), dpi=110)
@@ -203,6 +203,12 @@ def main(argv=None) -> int:
     p.add_argument("--spectrum", action="store_true",
                    help="instead: the bending Hessian's extreme eigenvalues over each episode (spectrum.jsonl)")
     args = p.parse_args(argv)
+    try:  # a step that does not divide the control interval: one line, before any episode runs
+        for dt_ms in _floats(args.dts):
+            timestep.Setting(dt_ms * 1e-3).scene()
+    except ValueError as e:
+        print(f"error: --dts: {e}", file=sys.stderr)
+        return 2
     if args.plot:
         plot(args.out)
     elif args.spectrum:

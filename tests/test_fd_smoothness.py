@@ -15,7 +15,9 @@ def test_explicit_1ms_sensitivity_agrees_at_h_and_half_h_on_the_short_probe(tmp_
     assert row["setting"] == "explicit_1ms" and row["mode"] == 2 and row["probe_s"] == 1.2
     # The same episodes as test_identifiability's step check (10.4 % there): h and h / 2 agree.
     assert 0.0 < row["relative_total"] < 0.2 and row["fisher_h"] > 0
-    assert "| explicit_1ms | 2 |" in (tmp_path / "table.md").read_text()
+    # Probe design's one-sided differences of the same episodes agree as test_design asks.
+    assert 0.5 < row["forward_over_backward"] < 2.0
+    assert "| explicit_1ms | 1.2 | 2 | " in (tmp_path / "table.md").read_text()
     # The diagnostic settings reach the scene: the table contact's time constant among them.
     assert smooth.SETTINGS["implicit_2ms_finger8_table10"].scene().table_solref == (0.010, 1.0)
     assert smooth.main([str(tmp_path), "--settings", "explicit_1ms,nope"]) == 2

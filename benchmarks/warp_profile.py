@@ -1,0 +1,345 @@
+"""Where MuJoCo Warp's physics step spends its time in the full Panda + cable scene, and what
+the solver and collision settings cost (issue 5, items 2 and 3), on the GPU.
+
+    python benchmarks/warp_profile.py OUT [--settings NAME,...] [--envs N] [--steps K] [--at T,...]
+                                          [--variants V,...] [--mjx]
+
+The worlds start from states that MuJoCo's C engine reached in the scripted episodes (modes
+1-3 x E = 1e4 / 1e5 / 1e6, at each probe time of --at: descent, closing, drag, holding), the
+nine tiled over --envs worlds, each with that instant's bending forces and controls held. For
+each variant (`VARIANTS`: the scene's settings, then one change each) and each time, MuJoCo
+Warp's step is captured in a CUDA graph as MuJoCo Warp's own `testspeed` does and launched K
+times (ms per step, env-steps/s), then K more launches under its EventTracer (ms per function,
+nested as MuJoCo Warp's `event_scope`s are: collision, constraint, solver, ...). Beside it the
+JAX side of a step: the rod's bending forces (`mjx_dlo.rod`, jitted and vmapped) at the same
+batch, and with --mjx MJX's whole `Simulator.physics_step` (bending + MuJoCo Warp through
+JAX's FFI) from the same states, so that the share of each is measured, not guessed.
+
+Writes OUT/profile.jsonl (one row per variant and time, the trace included) and OUT/profile.md.
+Needs a CUDA GPU with warp-lang (MJX's `[warp]` extra); a setting name is `warp_accuracy`'s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from warp_accuracy import MODES, SETTINGS, STIFFNESS, setting_list  # noqa: E402
+
+from mjx_dlo.errors import InputError  # noqa: E402
+
+AT = (1.0, 2.0, 4.0, 7.0)
+"""Probe times [s] whose states are timed: descent, pads closing, drag, holding still."""
+
+
+VARIANTS = {
+    "scene": {},
+    "iterations_16": {"opt": {"iterations": 16}},
+    "iterations_4": {"opt": {"iterations": 4}},
+    "ls_iterations_8": {"opt": {"ls_iterations": 8}},
+    "ls_iterations_50": {"opt": {"ls_iterations": 50}},
+    "tolerance_1e-4": {"opt": {"tolerance": 1e-4}},
+    "solver_cg": {"opt": {"solver": "mjSOL_CG"}},
+    "no_graph_conditional": {"warp": {"graph_conditional": False}},
+    "broadphase_sap_tile": {"warp": {"broadphase": "SAP_TILE"}},
+    # Diagnostics, not candidates: what contacts and the constraint solver cost at all.
+    "no_contact": {"disable": "mjDSBL_CONTACT"},
+    "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
+}
+"""name -> changes: "opt" MjModel.opt fields (before MuJoCo Warp's put_model; a string names a
+MuJoCo enum), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits."""
+
+
+def warp_model(mjm, changes: dict):
+    """MuJoCo Warp's model of a copy of `mjm` with a variant's changes."""
+    import copy
+
+    import mujoco
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+    from mujoco.mjx.third_party.mujoco_warp._src import types
+
+    mjm = copy.copy(mjm)
+    for k, v in changes.get("opt", {}).items():
+        setattr(mjm.opt, k, int(getattr(mujoco.mjtSolver, v)) if isinstance(v, str) else v)
+    if "disable" in changes:
+        mjm.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, changes["disable"]))
+    m = mjw.put_model(mjm)
+    for k, v in changes.get("warp", {}).items():
+        setattr(m.opt, k, getattr(types.BroadphaseType, v) if k == "broadphase" else v)
+    return mjm, m
+
+
+def c_states(scene, at: tuple[float, ...]) -> dict[float, dict[str, np.ndarray]]:
+    """MjData fields of the nine scripted episodes at each time in `at` (C engine)."""
+    import jax
+
+    from mjx_dlo.native import NativeSimulator
+
+    fields = ("qpos", "qvel", "ctrl", "qfrc_applied", "qacc_warmstart", "eq_active")
+    with jax.default_device(jax.devices("cpu")[0]):  # the C engine's JAX parts: no GPU round trips
+        return _c_states(NativeSimulator(scene=scene), scene, at, fields)
+
+
+def _c_states(native, scene, at, fields):
+    from mjx_dlo import probes
+
+    steps = {int(round(t * scene.control_hz)): t for t in at}
+    states = {t: {f: [] for f in fields} for t in at}
+    for mode in MODES:
+        plan = probes.plan(mode, scene=scene)
+        for e in STIFFNESS:
+            data, ctl = native.reset(e, plan["q0"], plan["tcp0"], plan["pinned"])
+            for k in range(1, max(steps) + 1):
+                native.control_step(data, ctl, e, plan["actions"][k - 1])
+                if k in steps:
+                    for f in fields:
+                        states[steps[k]][f].append(np.array(getattr(data, f)))
+    return {t: {f: np.stack(v) for f, v in s.items()} for t, s in states.items()}
+
+
+def _tile(x: np.ndarray, envs: int) -> np.ndarray:
+    return np.resize(x, (envs,) + x.shape[1:])  # world w gets episode w % 9
+
+
+def _flatten(trace: dict, prefix: str = "") -> dict[str, list[float]]:
+    """EventTracer's nested {name: (times, sub)} as {"a/b": times} (ms)."""
+    out = {}
+    for name, (times, sub) in trace.items():
+        path = f"{prefix}{name}"
+        out[path] = list(times)
+        out.update(_flatten(sub, path + "/"))
+    return out
+
+
+def warp_step(mjm, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
+    """MuJoCo Warp's step from `state` (tiled), graph-captured: ms per step and per function."""
+    import mujoco
+    import warp as wp
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+    from mujoco.mjx.third_party.mujoco_warp._src import warp_util
+
+    mjm, m = warp_model(mjm, changes)
+    d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=envs, naconmax=envs * nconmax, njmax=njmax)
+
+    def load():
+        for f, x in state.items():
+            getattr(d, f).assign(_tile(x, envs).astype(getattr(d, f).numpy().dtype))
+        wp.synchronize()
+
+    load()
+    mjw.step(m, d)  # compiles the kernels
+    wp.synchronize()
+    load()
+    with wp.ScopedCapture() as capture:
+        mjw.step(m, d)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        wp.capture_launch(capture.graph)
+    wp.synchronize()
+    step_ms = (time.perf_counter() - t0) / steps * 1e3
+    finite = bool(np.isfinite(d.qpos.numpy()).all())
+    nefc = d.nefc.numpy()
+    niter = d.solver_niter.numpy() if hasattr(d, "solver_niter") else None
+
+    load()
+    times: dict[str, list[float]] = {}
+    with warp_util.EventTracer() as tracer:
+        with wp.ScopedCapture() as capture:
+            mjw.step(m, d)
+        for _ in range(steps):
+            wp.capture_launch(capture.graph)
+            wp.synchronize()
+            for k, v in _flatten(tracer.trace()).items():
+                times.setdefault(k, []).extend(v)
+    per_step = {k: float(np.sum(v)) / steps for k, v in times.items()}
+    return {
+        "step_ms": step_ms, "env_steps_per_s": envs / step_ms * 1e3,
+        "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
+        "nefc_mean": float(nefc.mean()), "nefc_max": int(nefc.max()),
+        **({"solver_iterations_mean": float(np.mean(niter)), "solver_iterations_max": int(np.max(niter))}
+           if niter is not None else {}),
+        "trace_ms": per_step,
+    }
+
+
+def bending_step(sim, state: dict, envs: int, steps: int) -> float:
+    """ms per batched call of the rod's bending forces (JAX) at `envs` worlds."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo import rod
+
+    scene, idx = sim.scene, sim.index
+    qpos = jnp.asarray(_tile(state["qpos"], envs), jnp.float32)
+    qvel = jnp.asarray(_tile(state["qvel"], envs), jnp.float32)
+    qfrc = jnp.asarray(_tile(state["qfrc_applied"], envs), jnp.float32)
+    e = jnp.asarray(_tile(np.tile(np.asarray(STIFFNESS), len(MODES)), envs), jnp.float32)
+
+    def one(qp, qv, qf, e):
+        x = sim.vertex_pos0 + qp[idx.vertex_qpos]
+        other = None
+        if scene.bending_lagged_forces and scene.bending_integration == "implicit":
+            other = qf[idx.vertex_dofs]  # stands in for the lagged forces: same shapes, same work
+        return rod.applied_forces(x, qv[idx.vertex_dofs], e * sim.cable.second_moment, sim.rest_lengths,
+                                  sim.cable.damping, sim.vertex_masses, scene.timestep, scene.bending_integration,
+                                  scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other)
+
+    f = jax.jit(jax.vmap(one))
+    jax.block_until_ready(f(qpos, qvel, qfrc, e))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        out = f(qpos, qvel, qfrc, e)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+@functools.cache
+def _mjx_scan(sim, steps: int):
+    """`steps` batched physics steps in one jitted scan, compiled once per simulator."""
+    import jax
+
+    @jax.jit
+    def run(data, e):
+        def body(d, _):
+            return jax.vmap(sim.physics_step)(d, e), None
+        return jax.lax.scan(body, data, None, length=steps)[0]
+    return run
+
+
+def mjx_step(sim, state: dict, envs: int, steps: int) -> float:
+    """ms per physics step of MJX's whole `Simulator.physics_step` (bending + MuJoCo Warp via
+    JAX's FFI), `steps` of them in one jitted scan, from `state`."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_dlo import probes
+
+    plan = probes.plan(2, scene=sim.scene)
+    e = jnp.asarray(_tile(np.tile(np.asarray(STIFFNESS), len(MODES)), envs), jnp.float32)
+    s = sim.batched["init"](e, plan["q0"], plan["tcp0"], plan["pinned"])
+    data = s.data.replace(**{f: jnp.asarray(_tile(x, envs), s.data.__getattribute__(f).dtype)
+                             for f, x in state.items() if f != "qfrc_applied"})
+
+    run = _mjx_scan(sim, steps)
+    jax.block_until_ready(run(data, e))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(data, e))
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+def table(rows: list[dict]) -> str:
+    """profile.md: per setting, step time per variant and time and the scene's split by function."""
+    return "\n".join(_setting_table([r for r in rows if r["setting"] == s], s)
+                     for s in dict.fromkeys(r["setting"] for r in rows))
+
+
+def _setting_table(rows: list[dict], setting: str) -> str:
+    lines = [f"### {setting} ({rows[0]['envs']} worlds, {rows[0]['device']})", "","| variant | t [s] | ms / step | env-steps/s | sim s / wall s | nefc mean / max | finite |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {r['env_steps_per_s']:,.0f} | "
+                     f"{r['simulated_s_per_wall_s']:,.0f} | {r['nefc_mean']:.0f} / {r['nefc_max']} | {r['finite']} |")
+    base = [r for r in rows if r["variant"] == "scene"]
+    if base:
+        names = sorted({k for r in base for k in r["trace_ms"]})  # tree order
+        lines += ["", "MuJoCo Warp's functions, the scene's settings (ms per step under the EventTracer; "
+                  "nested names include their children):", "",
+                  "| function | " + " | ".join(f"t = {r['t']} s" for r in base) + " |",
+                  "|---|" + "---|" * len(base)]
+        for k in names:
+            if k.count("/") > 3:  # deeper ones are in profile.jsonl
+                continue
+            lines.append(f"| {k} | " + " | ".join(f"{r['trace_ms'].get(k, 0):.3f}" for r in base) + " |")
+        jax_rows = [r for r in base if "bending_ms" in r]
+        if jax_rows:
+            lines += ["", "| t [s] | MuJoCo Warp step, graph [ms] | bending forces, JAX [ms] | MJX physics_step [ms] |",
+                      "|---|---|---|---|"]
+            for r in jax_rows:
+                lines.append(f"| {r['t']} | {r['step_ms']:.3f} | {r['bending_ms']:.3f} | "
+                             f"{r.get('mjx_step_ms', float('nan')):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    from mjx_dlo.cli import UsageError, _Parser, _positive
+
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out")
+    p.add_argument("--settings", type=setting_list(SETTINGS), default=["explicit_1ms"],
+                   help=f"comma-separated, of {', '.join(SETTINGS)}")
+    p.add_argument("--envs", type=_positive(int), default=4096)
+    p.add_argument("--steps", type=_positive(int), default=50, help="graph launches timed per variant and time")
+    p.add_argument("--at", type=_times, default=AT, help="probe times [s] whose C-engine states are timed")
+    p.add_argument("--variants", type=setting_list(VARIANTS), default=list(VARIANTS),
+                   help=f"comma-separated, of {', '.join(VARIANTS)}")
+    p.add_argument("--mjx", action="store_true", help="also time MJX's whole physics_step from the same states")
+    try:
+        args = p.parse_args(argv)
+        import jax
+
+        if jax.default_backend() != "gpu":
+            raise InputError("warp_profile needs a CUDA GPU (MuJoCo Warp's CUDA graphs and events)")
+    except (UsageError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    profile(args.out, args.settings, args.envs, args.steps, args.at, args.variants, args.mjx)
+    return 0
+
+
+def _times(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated probe times inside the episode."""
+    from mjx_dlo.config import PROBE
+
+    try:
+        times = tuple(float(t) for t in text.split(",") if t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of times: {text!r}") from None
+    if not times or not all(0 < t <= PROBE.duration for t in times):
+        raise argparse.ArgumentTypeError(f"times must lie in (0, {PROBE.duration}] s: {text!r}")
+    return times
+
+
+def profile(out: str, settings: list[str], envs: int, steps: int, at: tuple[float, ...], variants: list[str],
+            mjx: bool) -> list[dict]:
+    import jax
+
+    from mjx_dlo.sim import Simulator
+
+    os.makedirs(out, exist_ok=True)
+    rows = []
+    for name in settings:
+        scene = SETTINGS[name].scene()
+        t0 = time.perf_counter()
+        states = c_states(scene, at)
+        print(f"{name}: C states at {at} s in {time.perf_counter() - t0:.1f} s", flush=True)
+        sim = Simulator(impl="warp", scene=scene, nworld=envs)
+        for variant in variants:
+            for t in at:
+                r = warp_step(sim.mj_model, VARIANTS[variant], states[t], envs, steps,
+                              sim.contacts_per_world(), sim.constraints_per_world())
+                row = {"setting": name, "variant": variant, "t": t, "envs": envs, "steps": steps,
+                       "device": str(jax.devices()[0]), **r}
+                if variant == "scene":
+                    row["bending_ms"] = bending_step(sim, states[t], envs, steps)
+                    if mjx:
+                        row["mjx_step_ms"] = mjx_step(sim, states[t], envs, steps)
+                print(json.dumps({k: v for k, v in row.items() if k != "trace_ms"}), flush=True)
+                rows.append(row)
+                with open(os.path.join(out, "profile.jsonl"), "a") as f:
+                    f.write(json.dumps(row) + "\n")
+            with open(os.path.join(out, "profile.md"), "w") as f:
+                f.write(table(rows))
+    return rows
+
+
+if __name__ == "__main__":
+    sys.exit(main())

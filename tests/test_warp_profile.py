@@ -1,0 +1,72 @@
+"""benchmarks/warp_profile.py's parts that need no GPU: the C-engine states it starts MuJoCo
+Warp from, the tiling over worlds, the table, one-line errors (its timing runs on the GPU)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import benchmark_script
+
+
+def _module():
+    return benchmark_script("warp_profile")
+
+
+def _row(setting, variant, t, **extra):
+    trace = {"step": 7.0, "step/forward": 6.0, "step/forward/fwd_position": 1.5,
+             "step/forward/fwd_position/collision": 0.5, "step/forward/fwd_position/collision/nxn_broadphase": 0.2}
+    return dict(setting=setting, variant=variant, t=t, envs=4096, device="cuda:0", step_ms=8.0,
+                env_steps_per_s=512000.0, simulated_s_per_wall_s=512.0, nefc_mean=190.4, nefc_max=217,
+                finite=True, trace_ms=trace, **extra)
+
+
+def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
+    wp = _module()
+    rows = [_row(s, v, t, **({"bending_ms": 0.4, "mjx_step_ms": 9.1} if v == "scene" else {}))
+            for s in ("explicit_1ms", "implicit_2ms_finger8") for v in ("scene", "solver_cg") for t in (1.0, 4.0)]
+    md = wp.table(rows)
+    assert md.count("### ") == 2 and "### implicit_2ms_finger8 (4096 worlds, cuda:0)" in md
+    assert "| solver_cg | 4.0 | 8.000 | 512,000 | 512 | 190 / 217 | True |" in md
+    assert "| step/forward/fwd_position/collision | 0.500 | 0.500 |" in md
+    assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
+    assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
+
+
+def test_worlds_cycle_through_the_nine_episodes():
+    x = np.arange(9 * 2).reshape(9, 2)
+    tiled = _module()._tile(x, 20)
+    assert tiled.shape == (20, 2)
+    np.testing.assert_array_equal(tiled[9], x[0])
+    np.testing.assert_array_equal(tiled[19], x[1])
+
+
+def test_states_come_from_the_scripted_episodes():
+    wp = _module()
+    from mjx_dlo.config import SCENE
+    from mjx_dlo.scene import SceneIndex, build_model
+
+    states = wp.c_states(SCENE, (0.1, 0.2))
+    index = SceneIndex.of(build_model())
+    s = states[0.2]
+    assert s["qpos"].shape[0] == 9 and set(s) == {"qpos", "qvel", "ctrl", "qfrc_applied", "qacc_warmstart", "eq_active"}
+    # Mode 1 (the first three episodes) pins vertex 0; modes 2 and 3 do not.
+    pins = s["eq_active"][:, index.pin_equalities].any(axis=1)
+    np.testing.assert_array_equal(pins, [True] * 3 + [False] * 6)
+    # The bending forces of that instant are held: nonzero on the rod, zero on the arm.
+    assert np.abs(s["qfrc_applied"][:, index.vertex_dofs.ravel()]).max() > 0
+    assert np.abs(s["qfrc_applied"][:, index.arm_dofs]).max() == 0
+    assert not np.array_equal(states[0.1]["qpos"], s["qpos"])  # the arm moved down in between
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--variants", "scene,nope"], "error: argument --variants: unknown setting nope"),
+    (["--at", "9"], "error: argument --at: times must lie in (0, 8.0] s"),
+    (["--envs", "0"], "error: argument --envs"),
+    ([], "error: warp_profile needs a CUDA GPU"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    assert _module().main([str(tmp_path / "out"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(message)
+    assert not (tmp_path / "out").exists()
