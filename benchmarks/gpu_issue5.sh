@@ -7,7 +7,7 @@
 #                                                       implicit 2 ms and 2.5 ms)
 #   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput (whole episodes) with MuJoCo Warp's
 #                                                       constraint rows at the old bound (1,246) and the exact one
-#   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS]
+#   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
 #                                                       MuJoCo Warp's step timed by function and by solver
 #                                                       setting from C-engine states (benchmarks/warp_profile.py)
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
@@ -50,7 +50,7 @@ case "$1" in
     done ;;
   profile)
     timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" --mjx \
-      ${3:+--settings "$3"} ${4:+--variants "$4"} 2>&1 | grep -v "iterations limit" | tail -60
+      ${3:+--settings "$3"} ${4:+--variants "$4"} ${5:+--at "$5"} 2>&1 | grep -v "iterations limit" | tail -60
     rc=${PIPESTATUS[0]} ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \

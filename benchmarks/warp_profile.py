@@ -41,19 +41,19 @@ AT = (1.0, 2.0, 4.0, 7.0)
 """Probe times [s] whose states are timed: descent, pads closing, drag, holding still."""
 
 
-VARIANTS = {
+VARIANTS = {  # the most telling first: a call that runs out of time still has them
     "scene": {},
+    # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
+    "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
+    "no_contact": {"disable": "mjDSBL_CONTACT"},
     "iterations_16": {"opt": {"iterations": 16}},
     "iterations_4": {"opt": {"iterations": 4}},
     "ls_iterations_8": {"opt": {"ls_iterations": 8}},
-    "ls_iterations_50": {"opt": {"ls_iterations": 50}},
     "tolerance_1e-4": {"opt": {"tolerance": 1e-4}},
-    "solver_cg": {"opt": {"solver": "mjSOL_CG"}},
     "no_graph_conditional": {"warp": {"graph_conditional": False}},
     "broadphase_sap_tile": {"warp": {"broadphase": "SAP_TILE"}},
-    # Diagnostics, not candidates: what contacts and the constraint solver cost at all.
-    "no_contact": {"disable": "mjDSBL_CONTACT"},
-    "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
+    "solver_cg": {"opt": {"solver": "mjSOL_CG"}},
+    "ls_iterations_50": {"opt": {"ls_iterations": 50}},
 }
 """name -> changes: "opt" MjModel.opt fields (before MuJoCo Warp's put_model; a string names a
 MuJoCo enum), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits."""
