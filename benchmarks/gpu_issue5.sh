@@ -49,7 +49,8 @@ case "$1" in
       done
     done ;;
   profile)
-    timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" --mjx \
+    # PROFILE_ARGS: more options (default --mjx: MJX's whole physics_step too, one more compile).
+    timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" ${PROFILE_ARGS---mjx} \
       ${3:+--settings "$3"} ${4:+--variants "$4"} ${5:+--at "$5"} 2>&1 | grep -v "iterations limit" | tail -60
     rc=${PIPESTATUS[0]} ;;
   accuracy)
