@@ -46,30 +46,30 @@ VARIANTS = {  # the most telling first: a call that runs out of time still has t
     # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
     "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
     "no_contact": {"disable": "mjDSBL_CONTACT"},
-    "iterations_16": {"opt": {"iterations": 16}},
-    "iterations_4": {"opt": {"iterations": 4}},
-    "ls_iterations_8": {"opt": {"ls_iterations": 8}},
-    "tolerance_1e-4": {"opt": {"tolerance": 1e-4}},
+    "iterations_16": {"scene": {"iterations": 16}},
+    "iterations_4": {"scene": {"iterations": 4}},
+    "ls_iterations_8": {"scene": {"ls_iterations": 8}},
+    "tolerance_1e-4": {"scene": {"tolerance": 1e-4}},
     "no_graph_conditional": {"warp": {"graph_conditional": False}},
     "broadphase_sap_tile": {"warp": {"broadphase": "SAP_TILE"}},
-    "solver_cg": {"opt": {"solver": "mjSOL_CG"}},
-    "ls_iterations_50": {"opt": {"ls_iterations": 50}},
+    "solver_cg": {"scene": {"solver": "cg"}},
+    "ls_iterations_50": {"scene": {"ls_iterations": 50}},
 }
-"""name -> changes: "opt" MjModel.opt fields (before MuJoCo Warp's put_model; a string names a
-MuJoCo enum), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits."""
+"""name -> changes: "scene" `Scene` fields (the model built by `scene.build_model`, as every run
+builds it), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits."""
 
 
-def warp_model(mjm, changes: dict):
-    """MuJoCo Warp's model of a copy of `mjm` with a variant's changes."""
-    import copy
+def warp_model(scene, changes: dict):
+    """The MjModel of `scene` with a variant's changes, and MuJoCo Warp's model of it."""
+    import dataclasses
 
     import mujoco
     from mujoco.mjx.third_party import mujoco_warp as mjw
     from mujoco.mjx.third_party.mujoco_warp._src import types
 
-    mjm = copy.copy(mjm)
-    for k, v in changes.get("opt", {}).items():
-        setattr(mjm.opt, k, int(getattr(mujoco.mjtSolver, v)) if isinstance(v, str) else v)
+    from mjx_dlo.scene import build_model
+
+    mjm = build_model(scene=dataclasses.replace(scene, **changes.get("scene", {})))
     if "disable" in changes:
         mjm.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, changes["disable"]))
     m = mjw.put_model(mjm)
@@ -120,19 +120,20 @@ def _flatten(trace: dict, prefix: str = "") -> dict[str, list[float]]:
     return out
 
 
-def warp_step(mjm, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
+def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
     """MuJoCo Warp's step from `state` (tiled), graph-captured: ms per step and per function."""
     import mujoco
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
     from mujoco.mjx.third_party.mujoco_warp._src import warp_util
 
-    mjm, m = warp_model(mjm, changes)
+    mjm, m = warp_model(scene, changes)
     d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=envs, naconmax=envs * nconmax, njmax=njmax)
 
     def load():
         for f, x in state.items():
-            getattr(d, f).assign(_tile(x, envs).astype(getattr(d, f).numpy().dtype))
+            arr = getattr(d, f)
+            arr.assign(_tile(x, envs).astype(wp.dtype_to_numpy(arr.dtype)))
         wp.synchronize()
 
     load()
@@ -148,7 +149,7 @@ def warp_step(mjm, changes: dict, state: dict, envs: int, steps: int, nconmax: i
     step_ms = (time.perf_counter() - t0) / steps * 1e3
     finite = bool(np.isfinite(d.qpos.numpy()).all())
     nefc = d.nefc.numpy()
-    niter = d.solver_niter.numpy() if hasattr(d, "solver_niter") else None
+    niter = d.solver_niter.numpy()
 
     load()
     times: dict[str, list[float]] = {}
@@ -165,41 +166,42 @@ def warp_step(mjm, changes: dict, state: dict, envs: int, steps: int, nconmax: i
         "step_ms": step_ms, "env_steps_per_s": envs / step_ms * 1e3,
         "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
         "nefc_mean": float(nefc.mean()), "nefc_max": int(nefc.max()),
-        **({"solver_iterations_mean": float(np.mean(niter)), "solver_iterations_max": int(np.max(niter))}
-           if niter is not None else {}),
+        "solver_iterations_mean": float(np.mean(niter)), "solver_iterations_max": int(np.max(niter)),
         "trace_ms": per_step,
     }
 
 
-def bending_step(sim, state: dict, envs: int, steps: int) -> float:
-    """ms per batched call of the rod's bending forces (JAX) at `envs` worlds."""
-    import jax
+def _worlds(sim, state: dict, envs: int):
+    """MJX data of `envs` worlds at `state` (tiled) and each world's stiffness [Pa]."""
     import jax.numpy as jnp
 
-    from mjx_dlo import rod
+    from mjx_dlo import probes
 
-    scene, idx = sim.scene, sim.index
-    qpos = jnp.asarray(_tile(state["qpos"], envs), jnp.float32)
-    qvel = jnp.asarray(_tile(state["qvel"], envs), jnp.float32)
-    qfrc = jnp.asarray(_tile(state["qfrc_applied"], envs), jnp.float32)
     e = jnp.asarray(_tile(np.tile(np.asarray(STIFFNESS), len(MODES)), envs), jnp.float32)
+    plan = probes.plan(2, scene=sim.scene)
+    d = sim.batched["init"](e, plan["q0"], plan["tcp0"], plan["pinned"]).data
+    return d.replace(**{f: jnp.asarray(_tile(x, envs), getattr(d, f).dtype)
+                        for f, x in state.items() if f != "qfrc_applied"}), e
 
-    def one(qp, qv, qf, e):
-        x = sim.vertex_pos0 + qp[idx.vertex_qpos]
-        other = None
-        if scene.bending_lagged_forces and scene.bending_integration == "implicit":
-            other = qf[idx.vertex_dofs]  # stands in for the lagged forces: same shapes, same work
-        return rod.applied_forces(x, qv[idx.vertex_dofs], e * sim.cable.second_moment, sim.rest_lengths,
-                                  sim.cable.damping, sim.vertex_masses, scene.timestep, scene.bending_integration,
-                                  scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other)
 
-    f = jax.jit(jax.vmap(one))
-    jax.block_until_ready(f(qpos, qvel, qfrc, e))
+def _per_call_ms(f, *args, calls: int) -> float:
+    """ms per call of a jitted `f` once compiled (one warm-up call)."""
+    import jax
+
+    jax.block_until_ready(f(*args))
     t0 = time.perf_counter()
-    for _ in range(steps):
-        out = f(qpos, qvel, qfrc, e)
+    for _ in range(calls):
+        out = f(*args)
     jax.block_until_ready(out)
-    return (time.perf_counter() - t0) / steps * 1e3
+    return (time.perf_counter() - t0) / calls * 1e3
+
+
+def bending_step(sim, state: dict, envs: int, steps: int) -> float:
+    """ms per batched call of the rod's bending forces (`Simulator.bending_forces`, JAX)."""
+    import jax
+
+    data, e = _worlds(sim, state, envs)
+    return _per_call_ms(jax.jit(jax.vmap(sim.bending_forces)), data, e, calls=steps)
 
 
 @functools.cache
@@ -218,22 +220,7 @@ def _mjx_scan(sim, steps: int):
 def mjx_step(sim, state: dict, envs: int, steps: int) -> float:
     """ms per physics step of MJX's whole `Simulator.physics_step` (bending + MuJoCo Warp via
     JAX's FFI), `steps` of them in one jitted scan, from `state`."""
-    import jax
-    import jax.numpy as jnp
-
-    from mjx_dlo import probes
-
-    plan = probes.plan(2, scene=sim.scene)
-    e = jnp.asarray(_tile(np.tile(np.asarray(STIFFNESS), len(MODES)), envs), jnp.float32)
-    s = sim.batched["init"](e, plan["q0"], plan["tcp0"], plan["pinned"])
-    data = s.data.replace(**{f: jnp.asarray(_tile(x, envs), s.data.__getattribute__(f).dtype)
-                             for f, x in state.items() if f != "qfrc_applied"})
-
-    run = _mjx_scan(sim, steps)
-    jax.block_until_ready(run(data, e))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(data, e))
-    return (time.perf_counter() - t0) / steps * 1e3
+    return _per_call_ms(_mjx_scan(sim, steps), *_worlds(sim, state, envs), calls=1) / steps
 
 
 def table(rows: list[dict]) -> str:
@@ -324,7 +311,7 @@ def profile(out: str, settings: list[str], envs: int, steps: int, at: tuple[floa
         sim = Simulator(impl="warp", scene=scene, nworld=envs)
         for variant in variants:
             for t in at:
-                r = warp_step(sim.mj_model, VARIANTS[variant], states[t], envs, steps,
+                r = warp_step(scene, VARIANTS[variant], states[t], envs, steps,
                               sim.contacts_per_world(), sim.constraints_per_world())
                 row = {"setting": name, "variant": variant, "t": t, "envs": envs, "steps": steps,
                        "device": str(jax.devices()[0]), **r}

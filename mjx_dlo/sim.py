@@ -109,17 +109,21 @@ class Simulator:
         return jnp.sum(data.qpos[self.index.finger_qpos]) / (2 * self.panda.finger_travel)
 
     # -- stepping --------------------------------------------------------------------------
-    def physics_step(self, data: mjx.Data, stiffness: jax.Array) -> mjx.Data:
-        """One MJX step with this instant's bending forces applied."""
+    def bending_forces(self, data: mjx.Data, stiffness: jax.Array) -> jax.Array:
+        """This instant's bending (and damping) forces on the rod's vertices (49, 3) [N]."""
         other = None
         if self.scene.bending_lagged_forces and self.scene.bending_integration == "implicit":
             other = other_vertex_forces(data, self.index.vertex_dofs)
-        forces = rod.applied_forces(
+        return rod.applied_forces(
             self.vertices(data), self.vertex_velocities(data), stiffness * self.cable.second_moment,
             self.rest_lengths, self.cable.damping, self.vertex_masses, self.mj_model.opt.timestep,
             self.scene.bending_integration, self.scene.bending_hessian, self.scene.bending_theta,
             self.scene.bending_gamma, other,
         )
+
+    def physics_step(self, data: mjx.Data, stiffness: jax.Array) -> mjx.Data:
+        """One MJX step with this instant's bending forces applied."""
+        forces = self.bending_forces(data, stiffness)
         qfrc = jnp.zeros_like(data.qfrc_applied).at[self.index.vertex_dofs].set(forces)
         return mjx.step(self.model, data.replace(qfrc_applied=qfrc))
 
