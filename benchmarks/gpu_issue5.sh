@@ -50,7 +50,8 @@ case "$1" in
     done ;;
   profile)
     # PROFILE_ARGS: more options (default --mjx: MJX's whole physics_step too, one more compile).
-    timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" ${PROFILE_ARGS---mjx} \
+    # JAX and Warp allocate side by side here: JAX takes half the card, not its default 75 %.
+    XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.5} timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" ${PROFILE_ARGS---mjx} \
       ${3:+--settings "$3"} ${4:+--variants "$4"} ${5:+--at "$5"} 2>&1 | grep -v "iterations limit" | tail -60
     rc=${PIPESTATUS[0]} ;;
   accuracy)

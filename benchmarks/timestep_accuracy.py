@@ -5,7 +5,8 @@ and wall time per 8 s episode, for every mode and E in {1e4, 1e5, 1e6}.
     python benchmarks/timestep_accuracy.py OUT_DIR [--dts 0.5,1,2,2.5,4] [--integrations explicit,implicit]
         [--modes 1,2,3] [--stiffness 1e4,1e5,1e6] [--hessian exact]
         [--finger-solref-2dt | --finger-solref S] [--table-solref S]
-        [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--solver cg] [--tag NAME]
+        [--iterations N] [--ls-iterations N] [--tolerance X] [--cone pyramidal] [--solver cg] [--impratio R]
+        [--tag NAME]
     python benchmarks/timestep_accuracy.py OUT_DIR --plot     # figure and summary from rows.jsonl
 
 Every measured row is appended to OUT_DIR/rows.jsonl as it comes (a rerun skips rows already
@@ -58,7 +59,7 @@ def run(args) -> None:
                         dt, integration, args.hessian, theta=args.theta, gamma=args.gamma, lagged=args.lagged,
                         finger_solref=finger, table_solref=table, iterations=args.iterations,
                         ls_iterations=args.ls_iterations,
-                        tolerance=args.tolerance, cone=args.cone, solver=args.solver,
+                        tolerance=args.tolerance, cone=args.cone, solver=args.solver, impratio=args.impratio,
                     )
                     probe_row = setting.label() | {"mode": mode, "stiffness": e, "tag": args.tag}
                     if _row_key(probe_row) in done:
@@ -143,7 +144,7 @@ def plot(out: str) -> None:
 def _variant(r: dict) -> str:
     parts = [r["integration"]]
     for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "table_solref", "iterations", "ls_iterations",
-              "tolerance", "cone", "solver"):
+              "tolerance", "cone", "solver", "impratio"):
         v = r.get(k)
         if v is None or (k == "hessian" and v == "exact"):
             continue
@@ -198,6 +199,8 @@ def main(argv=None) -> int:
     p.add_argument("--tolerance", type=float)
     p.add_argument("--cone", choices=tuple(OPTIONS["cone"]))
     p.add_argument("--solver", choices=tuple(OPTIONS["solver"]))
+    p.add_argument("--impratio", type=float,
+                   help="frictional-to-normal impedance ratio of the elliptic cones (the reference keeps the scene's)")
     p.add_argument("--tag", default="main", help="a name for this group of rows")
     p.add_argument("--plot", action="store_true")
     p.add_argument("--spectrum", action="store_true",

@@ -49,13 +49,15 @@ class Setting:
     tolerance: float | None = None
     cone: str | None = None
     solver: str | None = None
+    impratio: float | None = None
 
     def scene(self, base: Scene = SCENE) -> Scene:
         changes = {"timestep": self.timestep, "bending_integration": self.integration, "bending_hessian": self.hessian}
         for name, field in (("theta", "bending_theta"), ("gamma", "bending_gamma"), ("lagged", "bending_lagged_forces")):
             if getattr(self, name) is not None:
                 changes[field] = getattr(self, name)
-        for name in ("finger_solref", "table_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver"):
+        for name in ("finger_solref", "table_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver",
+                     "impratio"):
             if getattr(self, name) is not None:
                 changes[name] = getattr(self, name)
         scene = dataclasses.replace(base, **changes)
@@ -193,6 +195,8 @@ def measure(mode: int, stiffness: float, setting: Setting, cable: Cable = CABLE,
         "physics_s": ep["physics_s"], "physics_cpu_s": ep["physics_cpu_s"], "physics_steps_per_s": ep["physics_steps"] / ep["physics_s"],
         "bending_s": ep["bending_s"], "solver_iterations": ep["solver_iterations"],
         "solver_iterations_at_limit": ep["solver_iterations_at_limit"],
+        # A batched GPU solver waits for its slowest world: the tail matters, not the mean.
+        "solver_iterations_histogram": np.bincount(ep["solver_steps"][:, 0], minlength=scene.iterations + 1).tolist(),
         "line_search_evaluations": ep["line_search_evaluations"],
         "steps_per_s": ep["physics_steps"] / ep["wall_s"],
         "simulated_s_per_wall_s": ep["physics_steps"] * scene.timestep / ep["wall_s"],
