@@ -27,13 +27,14 @@ case "$1" in
   episode)
     # The solver's work grows after the first second (grasp, drag: benchmarks/solver_phases.py):
     # the whole 8 s episode is what datasets and training pay.
-    # RUNS: BENDING:DT_MS:SECONDS[:JACOBIAN] items, each given an equal share of LIMIT. (MuJoCo Warp
-    # refuses the dense Jacobian for nv > 60: "Dense is unsupported for nv > 60 (nv = 156)".)
+    # RUNS: BENDING:DT_MS:SECONDS[:JACOBIAN[:TOLERANCE]] items, each given an equal share of LIMIT.
+    # (MuJoCo Warp refuses the dense Jacobian for nv > 60: "Dense is unsupported for nv > 60 (nv = 156)".)
     rc=0; runs=(${RUNS:-explicit:1:8 implicit:2:8 implicit:2.5:8})
     for run in "${runs[@]}"; do
-      IFS=: read -r bending dt seconds jacobian <<< "$run"
+      IFS=: read -r bending dt seconds jacobian tolerance <<< "$run"
       timeout "$((limit / ${#runs[@]}))" python3 -m mjx_dlo bench --impl warp --bending "$bending" --timestep "$dt" \
-        --envs "$2" --seconds "$seconds" --jacobian "${jacobian:-auto}" --out "$root/episode.jsonl" 2>&1 \
+        --envs "$2" --seconds "$seconds" --jacobian "${jacobian:-auto}" ${tolerance:+--tolerance "$tolerance"} \
+        --out "$root/episode.jsonl" 2>&1 \
         | grep -v "iterations limit" | tail -1
       rc=$((rc | PIPESTATUS[0]))
     done ;;

@@ -46,10 +46,11 @@ VARIANTS = {  # the most telling first: a call that runs out of time still has t
     # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
     "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
     "no_contact": {"disable": "mjDSBL_CONTACT"},
+    # float32 may not reach the scene's 1e-6: then every step runs to the iteration limit
+    "tolerance_1e-4": {"scene": {"tolerance": 1e-4}},
     "iterations_16": {"scene": {"iterations": 16}},
     "iterations_4": {"scene": {"iterations": 4}},
     "ls_iterations_8": {"scene": {"ls_iterations": 8}},
-    "tolerance_1e-4": {"scene": {"tolerance": 1e-4}},
     "no_graph_conditional": {"warp": {"graph_conditional": False}},
     "broadphase_sap_tile": {"warp": {"broadphase": "SAP_TILE"}},
     "solver_cg": {"scene": {"solver": "cg"}},
@@ -167,6 +168,8 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
         "nefc_mean": float(nefc.mean()), "nefc_max": int(nefc.max()),
         "solver_iterations_mean": float(np.mean(niter)), "solver_iterations_max": int(np.max(niter)),
+        # the share of worlds that stopped at the limit: the batch's loop runs as long as its slowest
+        "solver_at_limit": float(np.mean(niter >= mjm.opt.iterations)),
         "trace_ms": per_step,
     }
 
@@ -230,11 +233,13 @@ def table(rows: list[dict]) -> str:
 
 
 def _setting_table(rows: list[dict], setting: str) -> str:
-    lines = [f"### {setting} ({rows[0]['envs']} worlds, {rows[0]['device']})", "","| variant | t [s] | ms / step | env-steps/s | sim s / wall s | nefc mean / max | finite |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [f"### {setting} ({rows[0]['envs']} worlds, {rows[0]['device']})", "","| variant | t [s] | ms / step | env-steps/s | sim s / wall s | nefc mean / max "
+             "| Newton iterations mean / max (worlds at the limit) | finite |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {r['env_steps_per_s']:,.0f} | "
-                     f"{r['simulated_s_per_wall_s']:,.0f} | {r['nefc_mean']:.0f} / {r['nefc_max']} | {r['finite']} |")
+                     f"{r['simulated_s_per_wall_s']:,.0f} | {r['nefc_mean']:.0f} / {r['nefc_max']} | "
+                     f"{r['solver_iterations_mean']:.2f} / {r['solver_iterations_max']} "
+                     f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | {r['finite']} |")
     base = [r for r in rows if r["variant"] == "scene"]
     if base:
         names = sorted({k for r in base for k in r["trace_ms"]})  # tree order

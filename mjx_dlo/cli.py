@@ -152,6 +152,9 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--jacobian", type=_list(_choice(OPTIONS["jacobian"])), default=(SCENE.jacobian,),
                        help="constraint Jacobian layout, e.g. sparse,dense (the same physics but for rounding; "
                             "MuJoCo Warp 3.17 refuses dense for this scene's 156 dofs)")
+    bench.add_argument("--tolerance", type=_list(_positive(float)), default=(SCENE.tolerance,),
+                       help="constraint solver tolerance, e.g. 1e-6,1e-4 (in float32 MuJoCo Warp may not reach "
+                            "the scene's 1e-6 and run every step to its iteration limit)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
@@ -386,8 +389,9 @@ def bench(args) -> dict:
     if args.training:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
-        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j) for impl in args.impl
-                   for b in args.bending for dt in args.timestep for j in args.jacobian for n in args.envs]
+        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol)
+                   for impl in args.impl for b in args.bending for dt in args.timestep for j in args.jacobian
+                   for tol in args.tolerance for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations) if args.training else \
             bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
@@ -401,10 +405,11 @@ def bench(args) -> dict:
 
 
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
-                  base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None) -> dict:
+                  base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None,
+                  tolerance: float | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
-    Jacobian layout; `njmax` MuJoCo Warp's constraint rows per world (`Simulator`)."""
+    Jacobian layout and solver tolerance; `njmax` MuJoCo Warp's constraint rows per world (`Simulator`)."""
     import dataclasses
 
     import jax
@@ -414,7 +419,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     from mjx_dlo.sim import Simulator
 
     scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending,
-                                jacobian=jacobian or base.jacobian)
+                                jacobian=jacobian or base.jacobian, tolerance=tolerance or base.tolerance)
     try:
         sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax)
     except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
@@ -440,7 +445,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
         "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
-        "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
+        "tolerance": scene.tolerance, "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),
     }

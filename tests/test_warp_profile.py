@@ -18,7 +18,7 @@ def _row(setting, variant, t, **extra):
              "step/forward/fwd_position/collision": 0.5, "step/forward/fwd_position/collision/nxn_broadphase": 0.2}
     return dict(setting=setting, variant=variant, t=t, envs=4096, device="cuda:0", step_ms=8.0,
                 env_steps_per_s=512000.0, simulated_s_per_wall_s=512.0, nefc_mean=190.4, nefc_max=217,
-                finite=True, trace_ms=trace, **extra)
+                solver_iterations_mean=2.5, solver_iterations_max=8, solver_at_limit=0.004, finite=True, trace_ms=trace, **extra)
 
 
 def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
@@ -27,7 +27,7 @@ def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
             for s in ("explicit_1ms", "implicit_2ms_finger8") for v in ("scene", "solver_cg") for t in (1.0, 4.0)]
     md = wp.table(rows)
     assert md.count("### ") == 2 and "### implicit_2ms_finger8 (4096 worlds, cuda:0)" in md
-    assert "| solver_cg | 4.0 | 8.000 | 512,000 | 512 | 190 / 217 | True |" in md
+    assert "| solver_cg | 4.0 | 8.000 | 512,000 | 512 | 190 / 217 | 2.50 / 8 (0.4 %) | True |" in md
     assert "| step/forward/fwd_position/collision | 0.500 | 0.500 |" in md
     assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
     assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
