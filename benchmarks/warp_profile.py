@@ -2,7 +2,7 @@
 the solver and collision settings cost (issue 5, items 2 and 3), on the GPU.
 
     python benchmarks/warp_profile.py OUT [--settings NAME,...] [--envs N] [--steps K] [--at T,...]
-                                          [--variants V,...] [--mjx]
+                                          [--variants V,...] [--mjx] [--device cuda|cpu]
 
 The worlds start from states that MuJoCo's C engine reached in the scripted episodes (modes
 1-3 x E = 1e4 / 1e5 / 1e6, at each probe time of --at: descent, closing, drag, holding), the
@@ -15,8 +15,13 @@ JAX side of a step: the rod's bending forces (`mjx_dlo.rod`, jitted and vmapped)
 batch, and with --mjx MJX's whole `Simulator.physics_step` (bending + MuJoCo Warp through
 JAX's FFI) from the same states, so that the share of each is measured, not guessed.
 
+`--device cpu` runs the same on Warp's CPU device, each step called directly and each function
+timed by the host clock: where the work is (kernels there run one after another over the
+worlds), not what a GPU step costs, and without the JAX side's MJX step.
+
 Writes OUT/profile.jsonl (one row per variant and time, the trace included) and OUT/profile.md.
-Needs a CUDA GPU with warp-lang (MJX's `[warp]` extra); a setting name is `warp_accuracy`'s.
+Needs warp-lang (MJX's `[warp]` extra) and, but for --device cpu, a CUDA GPU; a setting name is
+`warp_accuracy`'s.
 """
 
 from __future__ import annotations
@@ -121,8 +126,34 @@ def _flatten(trace: dict, prefix: str = "") -> dict[str, list[float]]:
     return out
 
 
+class _HostEvents:
+    """The `warp` module as MuJoCo Warp's EventTracer sees it, but with host-clock events: on
+    Warp's CPU device, where kernels run synchronously in the caller and CUDA events do not
+    exist, a scope's time is the host time between its two events."""
+
+    class Event:
+        def __init__(self, enable_timing: bool = True):
+            self.t = None
+
+    def __init__(self, wp):
+        self._wp = wp
+
+    def __getattr__(self, name):
+        return getattr(self._wp, name)
+
+    @staticmethod
+    def record_event(event):
+        event.t = time.perf_counter()
+
+    @staticmethod
+    def get_event_elapsed_time(beg, end) -> float:
+        return (end.t - beg.t) * 1e3
+
+
 def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
-    """MuJoCo Warp's step from `state` (tiled), graph-captured: ms per step and per function."""
+    """MuJoCo Warp's step from `state` (tiled): ms per step and per function. On a CUDA
+    device the step is graph-captured and timed by CUDA events, as MuJoCo Warp's testspeed
+    does; on Warp's CPU device it is called directly and timed by the host clock."""
     import mujoco
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
@@ -130,6 +161,7 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
 
     mjm, m = warp_model(scene, changes)
     d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=envs, naconmax=envs * nconmax, njmax=njmax)
+    cuda = wp.get_device().is_cuda
 
     def load():
         for f, x in state.items():
@@ -137,32 +169,57 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
             arr.assign(_tile(x, envs).astype(wp.dtype_to_numpy(arr.dtype)))
         wp.synchronize()
 
+    def stepper():
+        """A function that runs one step: a captured graph's launch on CUDA."""
+        if not cuda:
+            return lambda: mjw.step(m, d)
+        with wp.ScopedCapture() as capture:
+            mjw.step(m, d)
+        return lambda: wp.capture_launch(capture.graph)
+
     load()
     mjw.step(m, d)  # compiles the kernels
     wp.synchronize()
     load()
-    with wp.ScopedCapture() as capture:
-        mjw.step(m, d)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        wp.capture_launch(capture.graph)
-    wp.synchronize()
-    step_ms = (time.perf_counter() - t0) / steps * 1e3
+    launch = stepper()
+    if cuda:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            launch()
+        wp.synchronize()
+        step_ms = (time.perf_counter() - t0) / steps * 1e3
+    else:  # synchronous calls on a shared host: the median step, not the mean, resists the neighbours
+        per = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            launch()
+            per.append(time.perf_counter() - t0)
+        step_ms = float(np.median(per)) * 1e3
     finite = bool(np.isfinite(d.qpos.numpy()).all())
     nefc = d.nefc.numpy()
     niter = d.solver_niter.numpy()
 
     load()
     times: dict[str, list[float]] = {}
-    with warp_util.EventTracer() as tracer:
-        with wp.ScopedCapture() as capture:
-            mjw.step(m, d)
-        for _ in range(steps):
-            wp.capture_launch(capture.graph)
-            wp.synchronize()
-            for k, v in _flatten(tracer.trace()).items():
-                times.setdefault(k, []).extend(v)
-    per_step = {k: float(np.sum(v)) / steps for k, v in times.items()}
+    saved = warp_util.wp
+    if not cuda:
+        warp_util.wp = _HostEvents(wp)
+    try:
+        with warp_util.EventTracer() as tracer:
+            launch = stepper()  # on CUDA the events are recorded into the graph, once
+            for _ in range(steps):
+                launch()
+                wp.synchronize()
+                if cuda:  # each launch re-records the graph's events: read them after each
+                    for k, v in _flatten(tracer.trace()).items():
+                        times.setdefault(k, []).extend(v)
+            if not cuda:  # each call added its own events
+                times = _flatten(tracer.trace())
+    finally:
+        warp_util.wp = saved
+    # ms per step by function: the mean on CUDA, the median on the host (as step_ms)
+    per_step = {k: float(np.sum(v)) / steps if cuda else float(np.median(v)) * len(v) / steps
+                for k, v in times.items()}
     return {
         "step_ms": step_ms, "env_steps_per_s": envs / step_ms * 1e3,
         "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
@@ -226,6 +283,11 @@ def mjx_step(sim, state: dict, envs: int, steps: int) -> float:
     return _per_call_ms(_mjx_scan(sim, steps), *_worlds(sim, state, envs), calls=1) / steps
 
 
+def _num(x: float) -> str:
+    """Rates as read: thousands separated, three figures below ten (a CPU's)."""
+    return f"{x:,.0f}" if x >= 10 else f"{x:.3g}"
+
+
 def table(rows: list[dict]) -> str:
     """profile.md: per setting, step time per variant and time and the scene's split by function."""
     return "\n".join(_setting_table([r for r in rows if r["setting"] == s], s)
@@ -236,15 +298,16 @@ def _setting_table(rows: list[dict], setting: str) -> str:
     lines = [f"### {setting} ({rows[0]['envs']} worlds, {rows[0]['device']})", "","| variant | t [s] | ms / step | env-steps/s | sim s / wall s | nefc mean / max "
              "| Newton iterations mean / max (worlds at the limit) | finite |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {r['env_steps_per_s']:,.0f} | "
-                     f"{r['simulated_s_per_wall_s']:,.0f} | {r['nefc_mean']:.0f} / {r['nefc_max']} | "
+        lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {_num(r['env_steps_per_s'])} | "
+                     f"{_num(r['simulated_s_per_wall_s'])} | {r['nefc_mean']:.0f} / {r['nefc_max']} | "
                      f"{r['solver_iterations_mean']:.2f} / {r['solver_iterations_max']} "
                      f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | {r['finite']} |")
     base = [r for r in rows if r["variant"] == "scene"]
     if base:
         names = sorted({k for r in base for k in r["trace_ms"]})  # tree order
         lines += ["", "MuJoCo Warp's functions, the scene's settings (ms per step under the EventTracer; "
-                  "nested names include their children):", "",
+                  "nested names include their children; on the CPU the parents also hold the tracer's "
+                  "own host time, the leaves do not):", "",
                   "| function | " + " | ".join(f"t = {r['t']} s" for r in base) + " |",
                   "|---|" + "---|" * len(base)]
         for k in names:
@@ -253,7 +316,7 @@ def _setting_table(rows: list[dict], setting: str) -> str:
             lines.append(f"| {k} | " + " | ".join(f"{r['trace_ms'].get(k, 0):.3f}" for r in base) + " |")
         jax_rows = [r for r in base if "bending_ms" in r]
         if jax_rows:
-            lines += ["", "| t [s] | MuJoCo Warp step, graph [ms] | bending forces, JAX [ms] | MJX physics_step [ms] |",
+            lines += ["", "| t [s] | MuJoCo Warp step [ms] | bending forces, JAX [ms] | MJX physics_step [ms] |",
                       "|---|---|---|---|"]
             for r in jax_rows:
                 lines.append(f"| {r['t']} | {r['step_ms']:.3f} | {r['bending_ms']:.3f} | "
@@ -274,16 +337,26 @@ def main(argv=None) -> int:
     p.add_argument("--variants", type=setting_list(VARIANTS), default=list(VARIANTS),
                    help=f"comma-separated, of {', '.join(VARIANTS)}")
     p.add_argument("--mjx", action="store_true", help="also time MJX's whole physics_step from the same states")
+    p.add_argument("--device", choices=("cuda", "cpu"), default="cuda",
+                   help="cpu: MuJoCo Warp's CPU device, host-timed: the work by function, not GPU time")
     try:
         args = p.parse_args(argv)
         import jax
 
-        if jax.default_backend() != "gpu":
-            raise InputError("warp_profile needs a CUDA GPU (MuJoCo Warp's CUDA graphs and events)")
+        if args.device == "cuda" and jax.default_backend() != "gpu":
+            raise InputError("warp_profile needs a CUDA GPU (MuJoCo Warp's CUDA graphs and events), "
+                             "or --device cpu")
+        if args.device == "cpu" and args.mjx:
+            raise InputError("--mjx times MJX's Warp step through JAX on the GPU: not with --device cpu")
+        if args.device == "cpu":
+            import importlib.util
+
+            if importlib.util.find_spec("warp") is None:
+                raise InputError("--device cpu needs warp-lang (pip install 'mujoco-mjx[warp]')")
     except (UsageError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    profile(args.out, args.settings, args.envs, args.steps, args.at, args.variants, args.mjx)
+    profile(args.out, args.settings, args.envs, args.steps, args.at, args.variants, args.mjx, args.device)
     return 0
 
 
@@ -301,25 +374,30 @@ def _times(text: str) -> tuple[float, ...]:
 
 
 def profile(out: str, settings: list[str], envs: int, steps: int, at: tuple[float, ...], variants: list[str],
-            mjx: bool) -> list[dict]:
+            mjx: bool, device: str = "cuda") -> list[dict]:
     import jax
+    import warp as wp
 
     from mjx_dlo.sim import Simulator
 
     os.makedirs(out, exist_ok=True)
+    wp.set_device("cpu" if device == "cpu" else "cuda:0")
+    # On the CPU the JAX side runs MJX's JAX implementation (its bending forces are the same code).
+    impl = "jax" if device == "cpu" else "warp"
+    name_device = str(jax.devices()[0]) if device == "cuda" else f"warp cpu ({os.cpu_count()} cores)"
     rows = []
     for name in settings:
         scene = SETTINGS[name].scene()
         t0 = time.perf_counter()
         states = c_states(scene, at)
         print(f"{name}: C states at {at} s in {time.perf_counter() - t0:.1f} s", flush=True)
-        sim = Simulator(impl="warp", scene=scene, nworld=envs)
+        sim = Simulator(impl=impl, scene=scene, nworld=envs)
         for variant in variants:
             for t in at:
                 r = warp_step(scene, VARIANTS[variant], states[t], envs, steps,
                               sim.contacts_per_world(), sim.constraints_per_world())
                 row = {"setting": name, "variant": variant, "t": t, "envs": envs, "steps": steps,
-                       "device": str(jax.devices()[0]), **r}
+                       "device": name_device, **r}
                 if variant == "scene":
                     row["bending_ms"] = bending_step(sim, states[t], envs, steps)
                     if mjx:

@@ -31,6 +31,7 @@ def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
     assert "| step/forward/fwd_position/collision | 0.500 | 0.500 |" in md
     assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
     assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
+    assert wp._num(512000.0) == "512,000" and wp._num(0.268) == "0.268"
 
 
 def test_worlds_cycle_through_the_nine_episodes():
@@ -64,9 +65,34 @@ def test_states_come_from_the_scripted_episodes():
     (["--at", "9"], "error: argument --at: times must lie in (0, 8.0] s"),
     (["--envs", "0"], "error: argument --envs"),
     ([], "error: warp_profile needs a CUDA GPU"),
+    (["--device", "cpu", "--mjx"], "error: --mjx times MJX's Warp step through JAX on the GPU"),
+    (["--device", "tpu"], "error: argument --device: invalid choice"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert _module().main([str(tmp_path / "out"), *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(message)
     assert not (tmp_path / "out").exists()
+
+
+def test_cpu_device_without_warp_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "warp" else real(name, *a))
+    assert _module().main([str(tmp_path / "out"), "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --device cpu needs warp-lang (pip install 'mujoco-mjx[warp]')"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_host_events_time_a_scope_by_the_host_clock():
+    import time
+
+    events = _module()._HostEvents(np)  # any module: the rest is forwarded
+    beg, end = events.Event(enable_timing=True), events.Event()
+    events.record_event(beg)
+    time.sleep(0.01)
+    events.record_event(end)
+    assert 9.0 < events.get_event_elapsed_time(beg, end) < 500.0
+    assert events.pi == np.pi
