@@ -143,8 +143,7 @@ def plot(out: str) -> None:
 
 def _variant(r: dict) -> str:
     parts = [r["integration"]]
-    for k in ("hessian", "theta", "gamma", "lagged", "finger_solref", "table_solref", "iterations", "ls_iterations",
-              "tolerance", "cone", "solver", "impratio"):
+    for k in [f.name for f in dataclasses.fields(timestep.Setting)][2:]:  # after timestep, integration
         v = r.get(k)
         if v is None or (k == "hessian" and v == "exact"):
             continue

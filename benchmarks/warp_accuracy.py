@@ -43,7 +43,7 @@ SETTINGS = {
     "implicit_2ms_finger8": Setting(2e-3, "implicit", finger_solref=FINGER_8MS),
     "implicit_2ms_finger8_it16": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, iterations=16),
     "implicit_2ms_finger8_tol1e-4": Setting(2e-3, "implicit", finger_solref=FINGER_8MS, tolerance=1e-4),
-    # MuJoCo Warp in float32 may not reach the scene's 1e-6 and run each step to its iteration limit.
+    # A looser tolerance for the default step: its accuracy and whole-episode throughput in MuJoCo Warp.
     "explicit_1ms_tol1e-4": Setting(1e-3, "explicit", tolerance=1e-4),
     "implicit_2.5ms_finger8": Setting(2.5e-3, "implicit", finger_solref=FINGER_8MS),
     # The candidate for a 2 ms default (README: a 10 ms table contact smooths the response to E).

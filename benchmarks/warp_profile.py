@@ -51,7 +51,7 @@ VARIANTS = {  # the most telling first: a call that runs out of time still has t
     # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
     "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
     "no_contact": {"disable": "mjDSBL_CONTACT"},
-    # float32 may not reach the scene's 1e-6: then every step runs to the iteration limit
+    # does float32 reach the scene's 1e-6 late (the CPU run says no: same iterations at 1e-4)?
     "tolerance_1e-4": {"scene": {"tolerance": 1e-4}},
     "iterations_16": {"scene": {"iterations": 16}},
     "iterations_4": {"scene": {"iterations": 4}},

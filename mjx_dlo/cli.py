@@ -153,8 +153,8 @@ def parser() -> argparse.ArgumentParser:
                        help="constraint Jacobian layout, e.g. sparse,dense (the same physics but for rounding; "
                             "MuJoCo Warp 3.17 refuses dense for this scene's 156 dofs)")
     bench.add_argument("--tolerance", type=_list(_positive(float)), default=(SCENE.tolerance,),
-                       help="constraint solver tolerance, e.g. 1e-6,1e-4 (in float32 MuJoCo Warp may not reach "
-                            "the scene's 1e-6 and run every step to its iteration limit)")
+                       help="constraint solver tolerance, e.g. 1e-6,1e-4 (whether MuJoCo Warp's float32 solver "
+                            "reaches the scene's 1e-6 sooner or later decides how many iterations a batch runs)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")

@@ -56,8 +56,8 @@ class Setting:
         for name, field in (("theta", "bending_theta"), ("gamma", "bending_gamma"), ("lagged", "bending_lagged_forces")):
             if getattr(self, name) is not None:
                 changes[field] = getattr(self, name)
-        for name in ("finger_solref", "table_solref", "iterations", "ls_iterations", "tolerance", "cone", "solver",
-                     "impratio"):
+        # The rest are Scene fields of the same name.
+        for name in _SAME_NAME_FIELDS:
             if getattr(self, name) is not None:
                 changes[name] = getattr(self, name)
         scene = dataclasses.replace(base, **changes)
@@ -68,6 +68,9 @@ class Setting:
     def label(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
+
+_SAME_NAME_FIELDS = tuple(f.name for f in dataclasses.fields(Setting)
+                          if f.name != "timestep" and f.name in {g.name for g in dataclasses.fields(Scene)})
 
 REFERENCE = Setting(REFERENCE_DT, "explicit")
 
