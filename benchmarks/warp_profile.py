@@ -126,6 +126,31 @@ def _flatten(trace: dict, prefix: str = "") -> dict[str, list[float]]:
     return out
 
 
+class _LaunchCounter:
+    """Counts the kernel launches MuJoCo Warp issues while it is active (`wp.launch` and
+    `wp.launch_tiled`, patched on the warp module): on a GPU each one is a node of the step's
+    graph, with a fixed cost however little it does."""
+
+    def __init__(self, wp):
+        self._wp, self.count = wp, 0
+
+    def __enter__(self):
+        self._saved = {name: getattr(self._wp, name) for name in ("launch", "launch_tiled")}
+        for name, f in self._saved.items():
+            setattr(self._wp, name, self._counted(f))
+        return self
+
+    def _counted(self, f):
+        def launch(*args, **kwargs):
+            self.count += 1
+            return f(*args, **kwargs)
+        return launch
+
+    def __exit__(self, *exc):
+        for name, f in self._saved.items():
+            setattr(self._wp, name, f)
+
+
 class _HostEvents:
     """The `warp` module as MuJoCo Warp's EventTracer sees it, but with host-clock events: on
     Warp's CPU device, where kernels run synchronously in the caller and CUDA events do not
@@ -181,7 +206,10 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
     mjw.step(m, d)  # compiles the kernels
     wp.synchronize()
     load()
-    launch = stepper()
+    # Counted while the graph is captured (its conditional solver loop's body once) or, on the
+    # CPU, over the timed steps (each with the iterations its slowest world took).
+    with _LaunchCounter(wp) as launches:
+        launch = stepper()
     if cuda:
         t0 = time.perf_counter()
         for _ in range(steps):
@@ -190,10 +218,11 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         step_ms = (time.perf_counter() - t0) / steps * 1e3
     else:  # synchronous calls on a shared host: the median step, not the mean, resists the neighbours
         per = []
-        for _ in range(steps):
-            t0 = time.perf_counter()
-            launch()
-            per.append(time.perf_counter() - t0)
+        with launches:
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                launch()
+                per.append(time.perf_counter() - t0)
         step_ms = float(np.median(per)) * 1e3
     finite = bool(np.isfinite(d.qpos.numpy()).all())
     nefc = d.nefc.numpy()
@@ -227,6 +256,7 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         "solver_iterations_mean": float(np.mean(niter)), "solver_iterations_max": int(np.max(niter)),
         # the share of worlds that stopped at the limit: the batch's loop runs as long as its slowest
         "solver_at_limit": float(np.mean(niter >= mjm.opt.iterations)),
+        "kernel_launches": launches.count if cuda else launches.count / steps,
         "trace_ms": per_step,
     }
 
@@ -296,12 +326,14 @@ def table(rows: list[dict]) -> str:
 
 def _setting_table(rows: list[dict], setting: str) -> str:
     lines = [f"### {setting} ({rows[0]['envs']} worlds, {rows[0]['device']})", "","| variant | t [s] | ms / step | env-steps/s | sim s / wall s | nefc mean / max "
-             "| Newton iterations mean / max (worlds at the limit) | finite |", "|---|---|---|---|---|---|---|---|"]
+             "| Newton iterations mean / max (worlds at the limit) | kernel launches | finite |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {_num(r['env_steps_per_s'])} | "
                      f"{_num(r['simulated_s_per_wall_s'])} | {r['nefc_mean']:.0f} / {r['nefc_max']} | "
                      f"{r['solver_iterations_mean']:.2f} / {r['solver_iterations_max']} "
-                     f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | {r['finite']} |")
+                     f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | {_num(r['kernel_launches']) if 'kernel_launches' in r else '-'} | "
+                     f"{r['finite']} |")
     base = [r for r in rows if r["variant"] == "scene"]
     if base:
         names = sorted({k for r in base for k in r["trace_ms"]})  # tree order

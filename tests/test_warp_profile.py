@@ -18,7 +18,8 @@ def _row(setting, variant, t, **extra):
              "step/forward/fwd_position/collision": 0.5, "step/forward/fwd_position/collision/nxn_broadphase": 0.2}
     return dict(setting=setting, variant=variant, t=t, envs=4096, device="cuda:0", step_ms=8.0,
                 env_steps_per_s=512000.0, simulated_s_per_wall_s=512.0, nefc_mean=190.4, nefc_max=217,
-                solver_iterations_mean=2.5, solver_iterations_max=8, solver_at_limit=0.004, finite=True, trace_ms=trace, **extra)
+                solver_iterations_mean=2.5, solver_iterations_max=8, solver_at_limit=0.004, kernel_launches=412, finite=True, trace_ms=trace,
+                **extra)
 
 
 def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
@@ -27,7 +28,7 @@ def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
             for s in ("explicit_1ms", "implicit_2ms_finger8") for v in ("scene", "solver_cg") for t in (1.0, 4.0)]
     md = wp.table(rows)
     assert md.count("### ") == 2 and "### implicit_2ms_finger8 (4096 worlds, cuda:0)" in md
-    assert "| solver_cg | 4.0 | 8.000 | 512,000 | 512 | 190 / 217 | 2.50 / 8 (0.4 %) | True |" in md
+    assert "| solver_cg | 4.0 | 8.000 | 512,000 | 512 | 190 / 217 | 2.50 / 8 (0.4 %) | 412 | True |" in md
     assert "| step/forward/fwd_position/collision | 0.500 | 0.500 |" in md
     assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
     assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
@@ -96,3 +97,19 @@ def test_host_events_time_a_scope_by_the_host_clock():
     events.record_event(end)
     assert 9.0 < events.get_event_elapsed_time(beg, end) < 500.0
     assert events.pi == np.pi
+
+
+def test_launch_counter_counts_both_launch_calls_and_puts_them_back():
+    import types
+
+    calls = []
+    fake = types.SimpleNamespace(launch=lambda k, **kw: calls.append(k), launch_tiled=lambda k, **kw: calls.append(k))
+    originals = (fake.launch, fake.launch_tiled)
+    with _module()._LaunchCounter(fake) as counter:
+        fake.launch("a", dim=1)
+        fake.launch_tiled("b", dim=1, block_dim=32)
+        fake.launch("c", dim=1)
+    assert counter.count == 3 and calls == ["a", "b", "c"]  # each still launched
+    assert (fake.launch, fake.launch_tiled) == originals
+    fake.launch("d")
+    assert counter.count == 3
