@@ -48,6 +48,8 @@ AT = (1.0, 2.0, 4.0, 7.0)
 
 VARIANTS = {  # the most telling first: a call that runs out of time still has them
     "scene": {},
+    # mjx_dlo._warp_newton's structured Newton factorization instead of MuJoCo Warp's dense one
+    "structured_factorization": {"factorization": "structured"},
     # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
     "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
     "no_contact": {"disable": "mjDSBL_CONTACT"},
@@ -62,7 +64,8 @@ VARIANTS = {  # the most telling first: a call that runs out of time still has t
     "ls_iterations_50": {"scene": {"ls_iterations": 50}},
 }
 """name -> changes: "scene" `Scene` fields (the model built by `scene.build_model`, as every run
-builds it), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits."""
+builds it), "warp" MuJoCo Warp's own option fields, "disable" one of MuJoCo's disable bits,
+"factorization" the Newton Hessian's (`Simulator`'s, whose default the others keep)."""
 
 
 def warp_model(scene, changes: dict):
@@ -73,11 +76,17 @@ def warp_model(scene, changes: dict):
     from mujoco.mjx.third_party import mujoco_warp as mjw
     from mujoco.mjx.third_party.mujoco_warp._src import types
 
+    from mjx_dlo import _warp_newton
+    from mjx_dlo._warp_newton import FACTORIZATIONS
     from mjx_dlo.scene import build_model
 
     mjm = build_model(scene=dataclasses.replace(scene, **changes.get("scene", {})))
     if "disable" in changes:
         mjm.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, changes["disable"]))
+    if changes.get("factorization", FACTORIZATIONS[0]) == "structured":
+        _warp_newton.install(mjm)
+    else:
+        _warp_newton.uninstall()
     m = mjw.put_model(mjm)
     for k, v in changes.get("warp", {}).items():
         setattr(m.opt, k, getattr(types.BroadphaseType, v) if k == "broadphase" else v)
@@ -129,10 +138,12 @@ def _flatten(trace: dict, prefix: str = "") -> dict[str, list[float]]:
 class _LaunchCounter:
     """Counts the kernel launches MuJoCo Warp issues while it is active (`wp.launch` and
     `wp.launch_tiled`, patched on the warp module): on a GPU each one is a node of the step's
-    graph, with a fixed cost however little it does."""
+    graph, with a fixed cost however little it does. With `timed` (Warp's CPU device, where a
+    launch returns when its kernel is done) it also sums the host time per kernel."""
 
-    def __init__(self, wp):
-        self._wp, self.count = wp, 0
+    def __init__(self, wp, timed: bool = False):
+        self._wp, self.count, self._timed = wp, 0, timed
+        self.seconds: dict[str, float] = {}
 
     def __enter__(self):
         self._saved = {name: getattr(self._wp, name) for name in ("launch", "launch_tiled")}
@@ -141,9 +152,16 @@ class _LaunchCounter:
         return self
 
     def _counted(self, f):
-        def launch(*args, **kwargs):
+        def launch(kernel, *args, **kwargs):
             self.count += 1
-            return f(*args, **kwargs)
+            if not self._timed:
+                return f(kernel, *args, **kwargs)
+            t0 = time.perf_counter()
+            try:
+                return f(kernel, *args, **kwargs)
+            finally:
+                name = getattr(kernel, "key", str(kernel))
+                self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
         return launch
 
     def __exit__(self, *exc):
@@ -208,7 +226,7 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
     load()
     # Counted while the graph is captured (its conditional solver loop's body once) or, on the
     # CPU, over the timed steps (each with the iterations its slowest world took).
-    with _LaunchCounter(wp) as launches:
+    with _LaunchCounter(wp, timed=not cuda) as launches:
         launch = stepper()
     if cuda:
         t0 = time.perf_counter()
@@ -257,6 +275,9 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         # the share of worlds that stopped at the limit: the batch's loop runs as long as its slowest
         "solver_at_limit": float(np.mean(niter >= mjm.opt.iterations)),
         "kernel_launches": launches.count if cuda else launches.count / steps,
+        # CPU only: host ms per step by kernel, the heaviest first (in the timed steps' medians' units)
+        **({} if cuda else {"kernels_ms": dict(sorted(((k, v / steps * 1e3) for k, v in launches.seconds.items()),
+                                                      key=lambda kv: -kv[1]))}),
         "trace_ms": per_step,
     }
 
@@ -346,6 +367,16 @@ def _setting_table(rows: list[dict], setting: str) -> str:
             if k.count("/") > 3:  # deeper ones are in profile.jsonl
                 continue
             lines.append(f"| {k} | " + " | ".join(f"{r['trace_ms'].get(k, 0):.3f}" for r in base) + " |")
+        timed = [r for r in base if r.get("kernels_ms")]
+        if timed:
+            top = list(dict.fromkeys(k for r in timed for k in list(r["kernels_ms"])[:6]))
+            lines += ["", "Heaviest kernels, the scene's settings (host ms per step on Warp's CPU device, "
+                      "where a launch returns when its kernel is done):", "",
+                      "| kernel | " + " | ".join(f"t = {r['t']} s" for r in timed) + " |",
+                      "|---|" + "---|" * len(timed)]
+            for k in top:
+                lines.append(f"| {k} | " + " | ".join(f"{r['kernels_ms'].get(k, 0):.2f}" for r in timed) + " |")
+            lines.append("| all kernels | " + " | ".join(f"{sum(r['kernels_ms'].values()):.2f}" for r in timed) + " |")
         jax_rows = [r for r in base if "bending_ms" in r]
         if jax_rows:
             lines += ["", "| t [s] | MuJoCo Warp step [ms] | bending forces, JAX [ms] | MJX physics_step [ms] |",

@@ -18,6 +18,7 @@ import numpy as np
 
 from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, Scene, phi_from_stiffness
 from mjx_dlo.errors import InputError
+from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo.rod import INTEGRATIONS as BENDING
 from mjx_dlo.scene import OPTIONS
 
@@ -155,6 +156,9 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--tolerance", type=_list(_positive(float)), default=(SCENE.tolerance,),
                        help="constraint solver tolerance, e.g. 1e-6,1e-4 (whether MuJoCo Warp's float32 solver "
                             "reaches the scene's 1e-6 sooner or later decides how many iterations a batch runs)")
+    bench.add_argument("--factorization", type=_list(_choice(FACTORIZATIONS)), default=(FACTORIZATIONS[0],),
+                       help="warp: the Newton Hessian's factorization, e.g. dense,structured (MuJoCo Warp's "
+                            "dense one, or the rod's band and the arm's arrow only: the same solution but for rounding)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
@@ -389,9 +393,9 @@ def bench(args) -> dict:
     if args.training:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
-        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol)
+        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz)
                    for impl in args.impl for b in args.bending for dt in args.timestep for j in args.jacobian
-                   for tol in args.tolerance for n in args.envs]
+                   for tol in args.tolerance for fz in args.factorization for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations) if args.training else \
             bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
@@ -406,7 +410,7 @@ def bench(args) -> dict:
 
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
                   base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None,
-                  tolerance: float | None = None) -> dict:
+                  tolerance: float | None = None, factorization: str = FACTORIZATIONS[0]) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
     Jacobian layout and solver tolerance; `njmax` MuJoCo Warp's constraint rows per world (`Simulator`)."""
@@ -421,7 +425,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending,
                                 jacobian=jacobian or base.jacobian, tolerance=tolerance or base.tolerance)
     try:
-        sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax)
+        sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax, factorization=factorization)
     except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
         raise InputError(f"{impl} cannot run this scene: {e}") from None
     plan = probes.plan(mode, scene=scene, probe=PROBE)
@@ -445,7 +449,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
         "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
-        "tolerance": scene.tolerance, "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
+        "tolerance": scene.tolerance, "factorization": sim.factorization, "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),
     }

@@ -27,7 +27,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from mjx_dlo import _mjx_fix, controller, probes, rod
+from mjx_dlo import _mjx_fix, _warp_newton, controller, probes, rod
+from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
 from mjx_dlo.scene import SceneIndex, build_model
@@ -66,9 +67,13 @@ class Simulator:
 
     def __init__(self, impl: str = "auto", cable: Cable = CABLE, scene: Scene = SCENE,
                  panda: Panda = PANDA, probe: Probe = PROBE, nworld: int | None = None,
-                 njmax: int | None = None):
+                 njmax: int | None = None, factorization: str = FACTORIZATIONS[0]):
         """`njmax`: MuJoCo Warp's constraint rows per world (default `constraints_per_world`);
-        a bound below an episode's rows drops constraints, so it is a benchmark's knob."""
+        a bound below an episode's rows drops constraints, so it is a benchmark's knob.
+        `factorization` (warp only): how MuJoCo Warp's Newton solver factorizes its Hessian,
+        "dense" (MuJoCo Warp's own) or "structured" (`mjx_dlo._warp_newton`: the rod's band and
+        the arm's arrow only); the same solution but for float32 rounding. It is set for the
+        whole process, so the last Simulator built decides."""
         self.cable, self.scene, self.panda, self.probe = cable, scene, panda, probe
         self.impl = resolve_impl(impl)
         self.mj_model = build_model(cable, scene, panda)
@@ -76,7 +81,14 @@ class Simulator:
         self.kinematics = controller.arm_kinematics()
         self.model = mjx.put_model(self.mj_model, impl=self.impl)
         extra = {}
+        if factorization not in FACTORIZATIONS:
+            raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
+        self.factorization = factorization if self.impl == "warp" else None
         if self.impl == "warp":
+            if factorization == "structured":
+                _warp_newton.install(self.mj_model)
+            else:
+                _warp_newton.uninstall()
             # MuJoCo Warp allocates contacts for all worlds at once.
             extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=njmax or self.constraints_per_world())
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)

@@ -33,6 +33,9 @@ def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
     assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
     assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
     assert wp._num(512000.0) == "512,000" and wp._num(0.268) == "0.268"
+    assert "Heaviest kernels" not in md  # GPU rows carry no host times
+    cpu = wp.table([_row("explicit_1ms", "scene", 1.0, kernels_ms={"cholesky": 14.1, "init_h": 7.2})])
+    assert "| cholesky | 14.10 |" in cpu and "| all kernels | 21.30 |" in cpu
 
 
 def test_worlds_cycle_through_the_nine_episodes():
@@ -113,3 +116,17 @@ def test_launch_counter_counts_both_launch_calls_and_puts_them_back():
     assert (fake.launch, fake.launch_tiled) == originals
     fake.launch("d")
     assert counter.count == 3
+
+
+def test_timed_launch_counter_sums_host_time_per_kernel():
+    import time
+    import types
+
+    fake = types.SimpleNamespace(launch=lambda k, **kw: time.sleep(0.01), launch_tiled=lambda k, **kw: None)
+    kernel = types.SimpleNamespace(key="solve")
+    with _module()._LaunchCounter(fake, timed=True) as counter:
+        fake.launch(kernel, dim=1)
+        fake.launch(kernel, dim=1)
+        fake.launch_tiled("other", dim=1)
+    assert counter.count == 3 and set(counter.seconds) == {"solve", "other"}
+    assert 0.015 < counter.seconds["solve"] < 1.0 and counter.seconds["other"] < counter.seconds["solve"]

@@ -1,0 +1,157 @@
+"""mjx_dlo._warp_newton: the Newton Hessian's structure in this scene, the structured
+factorization against dense linear algebra (Warp's CPU device), and MuJoCo Warp's step with
+either factorization."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_dlo import _warp_newton as wn
+from mjx_dlo.scene import build_model
+
+
+@pytest.fixture(scope="module")
+def scene_model():
+    return build_model()
+
+
+def test_scene_hessian_is_the_rods_band_and_the_arms_arrow(scene_model):
+    pattern = wn.hessian_pattern(scene_model)
+    assert (pattern == pattern.T).all() and pattern.diagonal().all()
+    split = wn.plan(pattern)
+    # 49 vertices x 3 slides, neighbours coupled by the edge equalities: half-width 5;
+    # the 7 arm joints and 2 fingers (last in dof order) reach every vertex through the pads.
+    assert split == wn.ArrowBand(nv=156, band_dofs=147, bandwidth=5) and split.covers(pattern)
+    assert split.flops() < 0.02 * 156 ** 3 / 3
+    arm = slice(147, 156)
+    assert pattern[arm, :147].any(axis=0).all()  # the arm couples to every rod dof: the arrow is needed
+    assert not pattern[:147, :147][np.triu_indices(147, 6)].any()
+
+
+def test_pattern_holds_the_constraint_rows_of_a_grasp(scene_model):
+    """Every row MuJoCo's C engine builds while the pads hold the rod on the table has its
+    support inside the pattern, and so has M."""
+    from mjx_dlo import probes
+    from mjx_dlo.native import NativeSimulator
+
+    native = NativeSimulator()
+    plan = probes.plan(2)
+    data, ctl = native.reset(1e5, plan["q0"], plan["tcp0"], plan["pinned"])
+    for k in range(25):  # 2.5 s: descended and closed
+        native.control_step(data, ctl, 1e5, plan["actions"][k])
+    m = native.mj_model
+    mujoco.mj_forward(m, data)
+    jac = np.zeros((data.nefc, m.nv))
+    if mujoco.mj_isSparse(m):
+        mujoco.mju_sparse2dense(jac, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind)
+    else:
+        jac[:] = data.efc_J.reshape(data.nefc, m.nv)
+    mass = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, data, mass)
+    used = (np.abs(jac).T @ np.abs(jac) > 0) | (mass != 0)
+    assert data.nefc > 150 and used[147:, :147].any()  # rows of the table contacts and of the pads'
+    assert not (used & ~wn.hessian_pattern(m)).any()
+
+
+def test_no_structure_no_plan():
+    """A chain of hinges has a dense M: nothing to gain, MuJoCo Warp's own factorization stays."""
+    spec = mujoco.MjSpec()
+    body = spec.worldbody
+    for i in range(40):
+        body = body.add_body(pos=[0, 0, 0.1])
+        body.add_joint(type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0])
+        body.add_geom(size=[0.02, 0, 0], mass=0.1)
+    mjm = spec.compile()
+    assert wn.hessian_pattern(mjm).all()
+    assert wn.plan(wn.hessian_pattern(mjm)) is None
+    assert wn.install(mjm) is None
+
+
+def _arrow_band_matrix(rng, split: wn.ArrowBand) -> np.ndarray:
+    nv, nb, b = split.nv, split.band_dofs, split.bandwidth
+    i, j = np.indices((nv, nv))
+    mask = (np.abs(i - j) <= b) | (i >= nb) | (j >= nb)
+    a = rng.normal(size=(nv, nv)) * mask
+    return (a + a.T) / 2 + np.eye(nv) * (2 * nv)  # symmetric, diagonally dominant: positive definite
+
+
+def test_factorization_solves_like_dense_linear_algebra():
+    wp = pytest.importorskip("warp")
+    wp.set_device("cpu")
+    rng = np.random.default_rng(0)
+    split = wn.ArrowBand(nv=23, band_dofs=17, bandwidth=3)
+    worlds = 3
+    h = np.stack([_arrow_band_matrix(rng, split) for _ in range(worlds)]).astype(np.float32)
+    h_stored = np.triu(h)  # MuJoCo Warp fills the upper triangle only: the lower one must not be read
+    h_stored[:, np.tril_indices(split.nv, -1)[0], np.tril_indices(split.nv, -1)[1]] = np.nan
+    grad = rng.normal(size=(worlds, split.nv)).astype(np.float32)
+    done = np.array([False, True, False])
+    search = wp.array(np.full((worlds, split.nv), 7.0, np.float32))
+    search_dot, decrement = wp.zeros(worlds, dtype=float), wp.zeros(worlds, dtype=float)
+    workspace = wp.zeros((split.workspace_entries, worlds), dtype=float)
+    wn.factorize_solve(split, wp.array(done), wp.array(h_stored), wp.array(grad), workspace,
+                       search, search_dot, decrement)
+    out = search.numpy()
+    for w in (0, 2):
+        x = np.linalg.solve(h[w].astype(np.float64), grad[w])
+        np.testing.assert_allclose(out[w], -x, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(search_dot.numpy()[w], x @ x, rtol=1e-4)
+        np.testing.assert_allclose(decrement.numpy()[w], grad[w] @ x, rtol=1e-4)
+    assert (out[1] == 7.0).all() and search_dot.numpy()[1] == 0.0  # a finished world is left alone
+
+
+def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scene_model):
+    pytest.importorskip("warp")
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    own = solver._cholesky_factorize_solve
+    try:
+        assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)
+        assert solver._cholesky_factorize_solve is wn._factorize_solve
+        assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)  # again: the same, no stacking
+        other = wn.ArrowBand(156, 140, 9)
+        wn._PLANS[156] = other
+        with pytest.raises(ValueError, match="already installed for nv = 156"):
+            wn.install(scene_model)
+    finally:
+        wn.uninstall()
+    assert solver._cholesky_factorize_solve is own and not wn._PLANS
+
+
+@pytest.mark.slow
+def test_mujoco_warp_steps_alike_with_either_factorization():
+    """Ten MuJoCo Warp steps (Warp's CPU device) from C-engine states of the scripted episodes,
+    descending and dragging: the same iterations and positions to float32 rounding."""
+    wp = pytest.importorskip("warp")
+    from conftest import benchmark_script
+
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+
+    profile = benchmark_script("warp_profile")
+    wp.set_device("cpu")
+    from warp_accuracy import SETTINGS
+
+    scene = SETTINGS["explicit_1ms"].scene()
+    states = profile.c_states(scene, (1.0, 4.0))
+    try:
+        runs = {}
+        for how in ("dense", "structured"):
+            mjm, m = profile.warp_model(scene, {"factorization": how})
+            d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=9, naconmax=9 * 147, njmax=400)
+            for t, state in states.items():
+                for f, x in state.items():
+                    getattr(d, f).assign(x.astype(wp.dtype_to_numpy(getattr(d, f).dtype)))
+                out = []
+                for _ in range(10):
+                    mjw.step(m, d)
+                    out.append((d.qpos.numpy().copy(), d.solver_niter.numpy().copy()))
+                runs[how, t] = out
+    finally:
+        wn.uninstall()
+    for t in states:
+        for (q0, n0), (q1, n1) in zip(runs["dense", t], runs["structured", t]):
+            assert (n0 == n1).all()
+            np.testing.assert_allclose(q1, q0, atol=1e-6)
+    assert max(n.max() for _, n in runs["dense", 4.0]) >= 3  # the drag needs several Newton iterations
