@@ -7,6 +7,8 @@
 #                                                       implicit 2 ms and 2.5 ms)
 #   bash benchmarks/gpu_issue5.sh njmax ENVS             physics throughput (whole episodes) with MuJoCo Warp's
 #                                                       constraint rows at the old bound (1,246) and the exact one
+#   bash benchmarks/gpu_issue5.sh factorization ENVS     physics throughput (whole episodes) with MuJoCo Warp's dense
+#                                                       Newton factorization and mjx_dlo._warp_newton's structured one
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
 #                                                       MuJoCo Warp's step timed by function and by solver
 #                                                       setting from C-engine states (benchmarks/warp_profile.py)
@@ -48,6 +50,17 @@ case "$1" in
           | tail -1
         rc=$((rc | PIPESTATUS[0]))
       done
+    done ;;
+  factorization)
+    # RUNS: BENDING:DT_MS items (default the scene's explicit 1 ms and the implicit 2 ms candidate),
+    # each a dense and a structured run of whole episodes in an equal share of LIMIT.
+    rc=0; runs=(${RUNS:-explicit:1 implicit:2})
+    for run in "${runs[@]}"; do
+      IFS=: read -r bending dt <<< "$run"
+      timeout "$((limit / ${#runs[@]}))" python3 -m mjx_dlo bench --impl warp --bending "$bending" --timestep "$dt" \
+        --envs "$2" --factorization dense,structured --out "$root/factorization.jsonl" 2>&1 \
+        | grep -v "iterations limit" | tail -2
+      rc=$((rc | PIPESTATUS[0]))
     done ;;
   profile)
     # PROFILE_ARGS: more options (default --mjx: MJX's whole physics_step too, one more compile).
