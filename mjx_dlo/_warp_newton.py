@@ -2,13 +2,14 @@
 
 MuJoCo Warp 3.17 factorizes the Newton Hessian H = M + J' D J of every world as a dense
 nv x nv matrix (a blocked tile Cholesky for nv > 32) at each solver iteration, and once more
-when the solve starts: ~nv^3 / 3 = 1.3 MFLOP per factorization for this scene's 156 dofs. On
-Warp's CPU device that factorization and the dense H it reads are 60-75 % of a whole physics
-step (`benchmarks/warp_profile.py --kernels`). Yet H has almost no entries: the rod's vertices
+when the solve starts: ~nv^3 / 3 = 1.3M multiply-adds for this scene's 156 dofs. On Warp's CPU
+device that factorization and the kernel filling the dense H are 63-73 % of a whole physics
+step's kernel time (`benchmarks/warp_profile.py --device cpu`, its `kernels_ms`). Yet H has
+almost no entries: the rod's vertices
 carry three slide dofs each and couple only through the edge equalities to their neighbours,
 so the rod's 147 dofs form a band of half-width 5, and only the 9 arm dofs (last in dof order)
 couple to everything (through the finger contacts). Such an "arrow" matrix has a Cholesky
-factor with no entries outside that pattern, ~25k FLOP instead of 1.3M.
+factor with no entries outside that pattern: ~17k multiply-adds instead of 1.3M.
 
 `install(mjm)` derives the pattern H can ever have from the model's structure (the dof tree,
 every equality, tendon and collidable geom pair), and if it is a band plus an arrow of trailing
@@ -16,8 +17,8 @@ dofs, replaces MuJoCo Warp's `solver._cholesky_factorize_solve` with a kernel th
 only that pattern and solves for the Newton direction: the same search direction, search·search
 and Newton decrement, to float32 rounding. Worlds, models or solver paths it was not planned for
 (another nv, the incremental Hessian of pyramidal cones, sleeping-dof compaction) go to MuJoCo
-Warp's own code. The factor lives in MuJoCo Warp's own `hfactor` workspace, read as
-(entry, world) so that the worlds' threads read adjacent addresses on a GPU.
+Warp's own code. The factor's band rows live in MuJoCo Warp's own `hfactor` workspace, read as
+(entry, world) so that the worlds' threads touch adjacent addresses on a GPU.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 FACTORIZATIONS = ("dense", "structured")
 """How MuJoCo Warp's Newton solver factorizes its Hessian (`Simulator`'s `factorization`); the
 first is the default. Dense stays the default until the structured one is timed on a GPU: on
-Warp's CPU device it makes a whole step 1.5-2x faster, but a GPU runs the dense one as a tile
+Warp's CPU device it makes a whole step 1.5-1.8x faster, but a GPU runs the dense one as a tile
 Cholesky with a thread block per world and this one with a thread per world, so the ratio
 need not carry over (README, "A structured Newton factorization")."""
 
