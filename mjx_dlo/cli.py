@@ -413,7 +413,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
                   tolerance: float | None = None, factorization: str = FACTORIZATIONS[0]) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
-    Jacobian layout and solver tolerance; `njmax` MuJoCo Warp's constraint rows per world (`Simulator`)."""
+    Jacobian layout and solver tolerance; `njmax` MuJoCo Warp's constraint rows per world and
+    `factorization` its Newton factorization (both `Simulator`'s)."""
     import dataclasses
 
     import jax
@@ -449,7 +450,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
         "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
-        "tolerance": scene.tolerance, "factorization": sim.factorization, "device": str(jax.devices()[0]), "seconds": steps / scene.control_hz, "wall_s": wall,
+        "tolerance": scene.tolerance, "factorization": sim.factorization, "device": str(jax.devices()[0]),
+        "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),
     }
