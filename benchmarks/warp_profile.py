@@ -83,10 +83,7 @@ def warp_model(scene, changes: dict):
     mjm = build_model(scene=dataclasses.replace(scene, **changes.get("scene", {})))
     if "disable" in changes:
         mjm.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, changes["disable"]))
-    if changes.get("factorization", FACTORIZATIONS[0]) == "structured":
-        _warp_newton.install(mjm)
-    else:
-        _warp_newton.uninstall()
+    _warp_newton.use(mjm, changes.get("factorization", FACTORIZATIONS[0]))
     m = mjw.put_model(mjm)
     for k, v in changes.get("warp", {}).items():
         setattr(m.opt, k, getattr(types.BroadphaseType, v) if k == "broadphase" else v)
@@ -275,7 +272,7 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         # the share of worlds that stopped at the limit: the batch's loop runs as long as its slowest
         "solver_at_limit": float(np.mean(niter >= mjm.opt.iterations)),
         "kernel_launches": launches.count if cuda else launches.count / steps,
-        # CPU only: host ms per step by kernel, the heaviest first (in the timed steps' medians' units)
+        # CPU only: host ms per step by kernel (the mean over the timed steps), the heaviest first
         **({} if cuda else {"kernels_ms": dict(sorted(((k, v / steps * 1e3) for k, v in launches.seconds.items()),
                                                       key=lambda kv: -kv[1]))}),
         "trace_ms": per_step,
@@ -353,8 +350,8 @@ def _setting_table(rows: list[dict], setting: str) -> str:
         lines.append(f"| {r['variant']} | {r['t']} | {r['step_ms']:.3f} | {_num(r['env_steps_per_s'])} | "
                      f"{_num(r['simulated_s_per_wall_s'])} | {r['nefc_mean']:.0f} / {r['nefc_max']} | "
                      f"{r['solver_iterations_mean']:.2f} / {r['solver_iterations_max']} "
-                     f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | {_num(r['kernel_launches']) if 'kernel_launches' in r else '-'} | "
-                     f"{r['finite']} |")
+                     f"({100 * r.get('solver_at_limit', float('nan')):.1f} %) | "
+                     f"{_num(r['kernel_launches']) if 'kernel_launches' in r else '-'} | {r['finite']} |")
     base = [r for r in rows if r["variant"] == "scene"]
     if base:
         names = sorted({k for r in base for k in r["trace_ms"]})  # tree order

@@ -95,8 +95,7 @@ def _tendon_dofs(mjm: mujoco.MjModel, chains: list[set[int]]) -> list[set[int]]:
 
 
 def _joint_dofs(mjm: mujoco.MjModel, j: int) -> set[int]:
-    n = {mujoco.mjtJoint.mjJNT_FREE: 6, mujoco.mjtJoint.mjJNT_BALL: 3}.get(mjm.jnt_type[j], 1)
-    return set(range(mjm.jnt_dofadr[j], mjm.jnt_dofadr[j] + n))
+    return set(np.flatnonzero(mjm.dof_jntid == j).tolist())
 
 
 def hessian_pattern(mjm: mujoco.MjModel) -> np.ndarray:
@@ -331,6 +330,15 @@ def install(mjm: mujoco.MjModel) -> ArrowBand | None:
         solver._cholesky_factorize_solve = _factorize_solve
     _PLANS[mjm.nv] = split
     return split
+
+
+def use(mjm: mujoco.MjModel, factorization: str) -> ArrowBand | None:
+    """Make MuJoCo Warp factorize as `factorization` (one of FACTORIZATIONS) says: the
+    structured plan for `mjm`'s models (`install`), or its own dense one for all (`uninstall`)."""
+    if factorization == "structured":
+        return install(mjm)
+    uninstall()
+    return None
 
 
 def uninstall() -> None:

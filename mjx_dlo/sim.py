@@ -85,10 +85,7 @@ class Simulator:
             raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         self.factorization = factorization if self.impl == "warp" else None
         if self.impl == "warp":
-            if factorization == "structured":
-                _warp_newton.install(self.mj_model)
-            else:
-                _warp_newton.uninstall()
+            _warp_newton.use(self.mj_model, factorization)
             # MuJoCo Warp allocates contacts for all worlds at once.
             extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=njmax or self.constraints_per_world())
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
