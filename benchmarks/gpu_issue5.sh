@@ -9,6 +9,8 @@
 #                                                       constraint rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh factorization ENVS     physics throughput (whole episodes) with MuJoCo Warp's dense
 #                                                       Newton factorization and mjx_dlo._warp_newton's structured one
+#   bash benchmarks/gpu_issue5.sh kernels ENVS[,ENVS...]   the Newton fill and factorization kernels alone, MuJoCo
+#                                                       Warp's and mjx_dlo._warp_newton's (benchmarks/newton_kernels.py)
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
 #                                                       MuJoCo Warp's step timed by function and by solver
 #                                                       setting from C-engine states (benchmarks/warp_profile.py)
@@ -60,6 +62,12 @@ case "$1" in
       timeout "$((limit / ${#runs[@]}))" python3 -m mjx_dlo bench --impl warp --bending "$bending" --timestep "$dt" \
         --envs "$2" --factorization dense,structured --out "$root/factorization.jsonl" 2>&1 \
         | grep -v "iterations limit" | tail -2
+      rc=$((rc | PIPESTATUS[0]))
+    done ;;
+  kernels)
+    rc=0
+    for n in ${2//,/ }; do
+      timeout "$limit" python3 benchmarks/newton_kernels.py "$root/kernels_$n" --envs "$n" 2>&1 | grep -v "^Module"
       rc=$((rc | PIPESTATUS[0]))
     done ;;
   profile)

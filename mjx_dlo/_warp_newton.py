@@ -18,12 +18,21 @@ only that pattern and solves for the Newton direction: the same search direction
 and Newton decrement, to float32 rounding. Worlds, models or solver paths it was not planned for
 (another nv, the incremental Hessian of pyramidal cones, sleeping-dof compaction) go to MuJoCo
 Warp's own code. The factor's band rows live in MuJoCo Warp's own `hfactor` workspace, read as
-(entry, world) so that the worlds' threads touch adjacent addresses on a GPU.
+(entry, world) so that the worlds' threads touch adjacent addresses on a GPU; the rows in flight
+are indexed by constants only, so that a GPU keeps them in registers (sm_90: 165 registers, no
+stack frame, no spills: `benchmarks/kernel_resources.py`).
+
+It also replaces the kernel that fills H = M before J' D J is added
+(`solver._update_gradient_init_h_sparse`): for the planned model it writes the pattern's entries
+only, the next heaviest kernel on the CPU once the factorization is structured. Where MuJoCo
+Warp's dense factorization still runs on such a model (the fallbacks above), the entries
+outside the pattern are zeroed first.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
@@ -36,7 +45,11 @@ Cholesky with a thread block per world and this one with a thread per world, so 
 need not carry over (README, "A structured Newton factorization")."""
 
 _ORIGINAL = None
+_ORIGINAL_FILL = None
 _PLANS: dict[int, "ArrowBand"] = {}
+_FILL: "ArrowBand | None" = None
+"""The plan whose H MuJoCo Warp's sparse Newton path fills in its pattern only (the first
+installed; models of other dof counts keep the whole upper triangle filled)."""
 _DENSE_FRACTION = 0.25
 """Install only where the structured factorization costs at most this share of the dense one."""
 
@@ -103,6 +116,10 @@ def hessian_pattern(mjm: mujoco.MjModel) -> np.ndarray:
     and each possible constraint row's support squared. Conservative: every geom pair whose
     contype / conaffinity match counts as a possible contact, exclusions ignored."""
     nv = mjm.nv
+    if mjm.opt.integrator == mujoco.mjtIntegrator.mjINT_DISCRETE:
+        # the discrete integrator's Newton H adds actuator, tendon and flex metrics and its own
+        # qH: no structure assumed
+        return np.ones((nv, nv), dtype=bool)
     pattern = np.eye(nv, dtype=bool)
     for i in range(nv):
         j = mjm.dof_parentid[i]
@@ -153,27 +170,31 @@ def plan(pattern: np.ndarray) -> ArrowBand | None:
     return best if best.flops() <= _DENSE_FRACTION * nv ** 3 / 3 else None
 
 
+@functools.cache
 def _kernel(bandwidth: int, arrow: int):
     """The factorize-and-solve kernel for a band of half-width `bandwidth` and `arrow` dense
-    trailing dofs (static: the rows in flight live in thread-local arrays of those sizes).
+    trailing dofs (static sizes: Warp unrolls every loop over them, so the rows in flight are
+    indexed by constants and a GPU can keep them in registers).
 
     One thread per world streams down the band: row i of the upper factor U (H = U' U) needs
-    only the `bandwidth` rows above it, kept in a ring, while each row's contribution to the
-    arrow block's Schur complement and to the forward solve's arrow entries is accumulated as it
-    goes; the band rows are written once to the workspace (as (entry, world), so that a GPU's
-    threads store adjacent addresses) and read once more by the back substitution."""
+    only the `bandwidth` rows above it, kept in slots shifted by one each row, while each row's
+    contribution to the arrow block's Schur complement and to the forward solve's arrow
+    entries is accumulated as it goes; the band rows are written once to the workspace (as
+    (entry, world), so that a GPU's threads store adjacent addresses) and read once more by the
+    back substitution."""
     import warp as wp
 
     b, k = bandwidth, arrow
-    ring = b + 1
-    row = ring + k  # a band row's stored entries: U[i, i..i+b], then U[i, arrow]
-    band_t = wp.types.matrix(shape=(ring, ring), dtype=wp.float32)  # ring slot, offset from the diagonal
-    arrow_t = wp.types.matrix(shape=(ring, k), dtype=wp.float32)
-    ring_t = wp.types.vector(length=ring, dtype=wp.float32)
-    square_t = wp.types.matrix(shape=(k, k), dtype=wp.float32)
-    side_t = wp.types.vector(length=k, dtype=wp.float32)
+    slots, side = max(b, 1), max(k, 1)  # Warp has no empty matrices
+    row = b + 1 + k  # a band row's stored entries: U[i, i..i+b], then U[i, arrow]
+    band_t = wp.types.vector(length=b + 1, dtype=wp.float32)
+    rows_t = wp.types.matrix(shape=(slots, b + 1), dtype=wp.float32)  # slot s: row i - b + s
+    arrows_t = wp.types.matrix(shape=(slots, side), dtype=wp.float32)
+    slot_t = wp.types.vector(length=slots, dtype=wp.float32)
+    square_t = wp.types.matrix(shape=(side, side), dtype=wp.float32)
+    side_t = wp.types.vector(length=side, dtype=wp.float32)
 
-    @wp.kernel(enable_backward=False)
+    @wp.kernel(enable_backward=False, module="unique")
     def factorize_solve(
         nb: int,
         done: wp.array[bool], h: wp.array3d[float], grad: wp.array2d[float],
@@ -184,52 +205,60 @@ def _kernel(bandwidth: int, arrow: int):
         if done[w]:
             return
         y0 = nb * row
-        ub = band_t()
-        ua = arrow_t()
-        yr = ring_t()
+        up = rows_t()  # U's rows i - b .. i - 1 (zeros above the first row): entries i - b + s + e
+        ua = arrows_t()  # their arrow entries
+        yr = slot_t()  # their forward-solve entries
         schur = square_t()  # sum over band rows p of U[p, arrow]' U[p, arrow]
         fwd = side_t()  # sum over band rows p of U[p, arrow] y[p]
         for i in range(nb):
-            si = i % ring
-            lo = wp.max(0, i - b)
-            # the diagonal, from the rows above that reach column i
+            # slot s's row meets column i at its entry b - s
             s = h[w, i, i]
-            for p in range(lo, i):
-                v = ub[p % ring, i - p]
-                s -= v * v
+            for q in range(b):
+                s -= up[q, b - q] * up[q, b - q]
             dii = wp.sqrt(wp.max(s, 1.0e-30))
             inv = 1.0 / dii
-            # the rest of row i: band columns i+1..i+b, then the arrow
-            for d in range(1, ring):
-                val = float(0.0)
-                if i + d < nb:
+            new = band_t()
+            new[0] = dii
+            for d in range(1, b + 1):
+                if i + d < nb:  # rows past the band's end get zeros: nothing reads them as nonzero
                     s = h[w, i, i + d]
-                    for p in range(wp.max(lo, i + d - b), i):
-                        s -= ub[p % ring, i - p] * ub[p % ring, i + d - p]
-                    val = s * inv
-                ub[si, d] = val  # rows past the band's end get zeros: nothing reads them as nonzero
+                    for q in range(d, b):
+                        s -= up[q, b - q] * up[q, b - q + d]
+                    new[d] = s * inv
+            new_a = side_t()
             for a in range(k):
                 s = h[w, i, nb + a]
-                for p in range(lo, i):
-                    s -= ub[p % ring, i - p] * ua[p % ring, a]
-                ua[si, a] = s * inv
-            ub[si, 0] = dii
+                for q in range(b):
+                    s -= up[q, b - q] * ua[q, a]
+                new_a[a] = s * inv
             # forward substitution U' y = grad, as far as row i
             s = grad[w, i]
-            for p in range(lo, i):
-                s -= ub[p % ring, i - p] * yr[p % ring]
+            for q in range(b):
+                s -= up[q, b - q] * yr[q]
             yi = s * inv
-            yr[si] = yi
             for a in range(k):
-                fwd[a] = fwd[a] + ua[si, a] * yi
+                fwd[a] = fwd[a] + new_a[a] * yi
                 for c in range(a, k):
-                    schur[a, c] = schur[a, c] + ua[si, a] * ua[si, c]
+                    schur[a, c] = schur[a, c] + new_a[a] * new_a[c]
             base = i * row
-            for d in range(ring):
-                u[base + d, w] = ub[si, d]
+            for d in range(b + 1):
+                u[base + d, w] = new[d]
             for a in range(k):
-                u[base + ring + a, w] = ua[si, a]
+                u[base + b + 1 + a, w] = new_a[a]
             u[y0 + i, w] = yi
+            # shift: row i becomes the last slot
+            for q in range(b - 1):
+                for e in range(b + 1):
+                    up[q, e] = up[q + 1, e]
+                for a in range(k):
+                    ua[q, a] = ua[q + 1, a]
+                yr[q] = yr[q + 1]
+            if wp.static(b > 0):
+                for e in range(b + 1):
+                    up[b - 1, e] = new[e]
+                for a in range(k):
+                    ua[b - 1, a] = new_a[a]
+                yr[b - 1] = yi
         # the arrow: dense Cholesky of its Schur complement, then its forward and back substitution
         ux = square_t()
         for a in range(k):
@@ -262,19 +291,21 @@ def _kernel(bandwidth: int, arrow: int):
             search[w, nb + a] = -x
             sd += x * x
             nd += grad[w, nb + a] * x
-        # back substitution through the band, its last b solutions in a ring
-        xr = ring_t()
+        # back substitution through the band, the last b solutions in slots (x[i + 1 + q] in q)
+        xr = slot_t()
         for r in range(nb):
             i = nb - 1 - r
             base = i * row
             s = u[y0 + i, w]
-            for d in range(1, ring):
-                if i + d < nb:
-                    s -= u[base + d, w] * xr[(i + d) % ring]
+            for d in range(1, b + 1):
+                s -= u[base + d, w] * xr[d - 1]
             for a in range(k):
-                s -= u[base + ring + a, w] * xa[a]
+                s -= u[base + b + 1 + a, w] * xa[a]
             x = s / u[base, w]
-            xr[i % ring] = x
+            for q in range(b - 1):
+                xr[b - 1 - q] = xr[b - 2 - q]
+            if wp.static(b > 0):
+                xr[0] = x
             search[w, i] = -x
             sd += x * x
             nd += grad[w, i] * x
@@ -284,9 +315,6 @@ def _kernel(bandwidth: int, arrow: int):
     return factorize_solve
 
 
-_KERNELS: dict[tuple[int, int], object] = {}
-
-
 def _factorize_solve(m, d, ctx, skip_unchanged: bool = False, skip_noflip: bool = False):
     """MuJoCo Warp's `_cholesky_factorize_solve`, structured where a plan fits."""
     from mujoco.mjx.third_party.mujoco_warp._src import solver
@@ -294,6 +322,8 @@ def _factorize_solve(m, d, ctx, skip_unchanged: bool = False, skip_noflip: bool 
     split = _PLANS.get(m.nv)
     if (split is None or skip_unchanged or solver._use_incremental(m) or ctx.compact_m_full is not None
             or ctx.hfactor.shape[1] * ctx.hfactor.shape[2] < split.workspace_entries):
+        if _FILL is not None and m.nv == _FILL.nv and m.is_sparse and ctx.compact_m_full is None:
+            _zero_outside(_FILL, ctx.h)  # the pattern-only fill left those entries unwritten
         return _ORIGINAL(m, d, ctx, skip_unchanged, skip_noflip)
     nworld = ctx.hfactor.shape[0]
     workspace = ctx.hfactor.reshape((ctx.hfactor.shape[1] * ctx.hfactor.shape[2], nworld))
@@ -306,12 +336,91 @@ def factorize_solve(split: ArrowBand, done, h, grad, workspace, search, search_d
     search_dot = |h^-1 grad|^2, newton_decrement = grad . h^-1 grad (Warp arrays)."""
     import warp as wp
 
-    key = (split.bandwidth, split.arrow_dofs)
-    if key not in _KERNELS:
-        _KERNELS[key] = _kernel(*key)
-    wp.launch(_KERNELS[key], dim=h.shape[0],
+    wp.launch(_kernel(split.bandwidth, split.arrow_dofs), dim=h.shape[0],
               inputs=[split.band_dofs, done, h, grad, workspace],
               outputs=[search, search_dot, newton_decrement])
+
+
+def _outside(split: ArrowBand):
+    """A Warp function: whether upper-triangle entry (i, j) of H lies outside `split`'s pattern."""
+    import warp as wp
+
+    nb, b = split.band_dofs, split.bandwidth
+
+    @wp.func
+    def outside(i: int, j: int) -> bool:
+        return j < nb and j - i > b
+
+    return outside
+
+
+@functools.cache
+def _fill_kernel(split: ArrowBand):
+    """MuJoCo Warp's `_update_gradient_init_h_sparse` kernel (H = M, upper triangle, identity on
+    padded dofs, one thread per entry; same arguments), writing for models of `split.nv` dofs
+    only the entries in `split`'s pattern: the structured factorization reads no others, and on
+    Warp's CPU device the dense fill was the heaviest kernel left (6-13 ms of a 20-30 ms step)."""
+    import warp as wp
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    planned, outside = split.nv, _outside(split)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def fill(
+        nv: int, M_elemid: wp.array2d[int], M_in: wp.array2d[float], cdof_dof_in: wp.array2d[int],
+        ctx_done_in: wp.array[bool], ctx_h_out: wp.array3d[float],
+    ):
+        worldid, elementid = wp.tid()
+        if ctx_done_in[worldid]:
+            return
+        i, j = solver._upper_triangle_index(elementid, ctx_h_out.shape[1])
+        if nv == planned and outside(i, j):
+            return
+        if j >= nv:  # identity on padded dofs keeps the factorization well conditioned
+            ctx_h_out[worldid, i, j] = wp.where(i == j, 1.0, 0.0)
+            return
+        elemid = M_elemid[j, i]  # sparse M is stored in the lower triangle
+        if elemid >= 0:
+            ctx_h_out[worldid, i, j] = M_in[worldid, elemid]
+        else:
+            ctx_h_out[worldid, i, j] = 0.0
+
+    return fill
+
+
+def _init_h(compact: bool):
+    """Stands in for MuJoCo Warp's `_update_gradient_init_h_sparse(compact)` factory."""
+    if compact or _FILL is None:  # the compact path's H is in compacted coordinates
+        return _ORIGINAL_FILL(compact)
+    return _fill_kernel(_FILL)
+
+
+@functools.cache
+def _zero_kernel(split: ArrowBand):
+    """A kernel zeroing h's upper-triangle entries outside `split`'s pattern, one thread per
+    entry of every world."""
+    import warp as wp
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    outside = _outside(split)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def zero(h: wp.array3d[float]):
+        worldid, elementid = wp.tid()
+        i, j = solver._upper_triangle_index(elementid, h.shape[1])
+        if outside(i, j):
+            h[worldid, i, j] = 0.0
+
+    return zero
+
+
+def _zero_outside(split: ArrowBand, h) -> None:
+    """Zero h's entries outside `split`'s pattern (all worlds), for MuJoCo Warp's dense
+    factorization where it still runs on a model whose H was filled in that pattern."""
+    import warp as wp
+
+    n = h.shape[1]
+    wp.launch(_zero_kernel(split), dim=(h.shape[0], n * (n + 1) // 2), inputs=[h])
 
 
 def install(mjm: mujoco.MjModel) -> ArrowBand | None:
@@ -324,11 +433,15 @@ def install(mjm: mujoco.MjModel) -> ArrowBand | None:
         return None
     if _PLANS.get(mjm.nv, split) != split:
         raise ValueError(f"a different Hessian structure is already installed for nv = {mjm.nv}")
-    global _ORIGINAL
+    global _ORIGINAL, _ORIGINAL_FILL, _FILL
     if _ORIGINAL is None:
         _ORIGINAL = solver._cholesky_factorize_solve
         solver._cholesky_factorize_solve = _factorize_solve
+        _ORIGINAL_FILL = solver._update_gradient_init_h_sparse
+        solver._update_gradient_init_h_sparse = _init_h
     _PLANS[mjm.nv] = split
+    if _FILL is None:
+        _FILL = split
     return split
 
 
@@ -343,10 +456,12 @@ def use(mjm: mujoco.MjModel, factorization: str) -> ArrowBand | None:
 
 def uninstall() -> None:
     """MuJoCo Warp's own dense factorization for every model again."""
-    global _ORIGINAL
+    global _ORIGINAL, _ORIGINAL_FILL, _FILL
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
     if _ORIGINAL is not None:
         solver._cholesky_factorize_solve = _ORIGINAL
-        _ORIGINAL = None
+        solver._update_gradient_init_h_sparse = _ORIGINAL_FILL
+        _ORIGINAL = _ORIGINAL_FILL = None
+    _FILL = None
     _PLANS.clear()

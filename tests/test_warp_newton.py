@@ -77,11 +77,14 @@ def _arrow_band_matrix(rng, split: wn.ArrowBand) -> np.ndarray:
     return (a + a.T) / 2 + np.eye(nv) * (2 * nv)  # symmetric, diagonally dominant: positive definite
 
 
-def test_factorization_solves_like_dense_linear_algebra():
+@pytest.mark.parametrize("split", [wn.ArrowBand(nv=23, band_dofs=17, bandwidth=3),
+                                   wn.ArrowBand(nv=12, band_dofs=12, bandwidth=2),  # no arrow
+                                   wn.ArrowBand(nv=10, band_dofs=6, bandwidth=0)],  # a diagonal band
+                         ids=str)
+def test_factorization_solves_like_dense_linear_algebra(split):
     wp = pytest.importorskip("warp")
     wp.set_device("cpu")
     rng = np.random.default_rng(0)
-    split = wn.ArrowBand(nv=23, band_dofs=17, bandwidth=3)
     worlds = 3
     h = np.stack([_arrow_band_matrix(rng, split) for _ in range(worlds)]).astype(np.float32)
     h_stored = np.triu(h)  # MuJoCo Warp fills the upper triangle only: the lower one must not be read
@@ -102,14 +105,55 @@ def test_factorization_solves_like_dense_linear_algebra():
     assert (out[1] == 7.0).all() and search_dot.numpy()[1] == 0.0  # a finished world is left alone
 
 
+def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only():
+    """The pattern-only H = M fill writes what MuJoCo Warp's own fill writes inside the
+    pattern (and the padded identity), nothing outside it; zeroing the outside then gives
+    MuJoCo Warp's whole upper triangle, as its dense factorization needs on a fallback path."""
+    wp = pytest.importorskip("warp")
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    wp.set_device("cpu")
+    rng = np.random.default_rng(1)
+    split, pad, worlds = wn.ArrowBand(nv=21, band_dofs=15, bandwidth=2), 24, 2
+    dense = _arrow_band_matrix(rng, split)  # M's own entries: any values in the pattern
+    elemid = np.full((split.nv, split.nv), -1, np.int32)
+    rows, cols = np.tril_indices(split.nv)
+    keep = dense[rows, cols] != 0
+    elemid[rows[keep], cols[keep]] = np.arange(keep.sum())
+    m_in = np.stack([dense[rows[keep], cols[keep]] * (w + 1) for w in range(worlds)]).astype(np.float32)
+    args = [split.nv, wp.array(elemid), wp.array(m_in), wp.zeros((worlds, split.nv), dtype=int),
+            wp.zeros(worlds, dtype=bool)]
+    dim = (worlds, pad * (pad + 1) // 2)
+
+    def filled(kernel, h0):
+        h = wp.array(h0)
+        wp.launch(kernel, dim=dim, inputs=args, outputs=[h])
+        return h
+
+    start = np.full((worlds, pad, pad), np.nan, np.float32)
+    own = filled(solver._update_gradient_init_h_sparse(False), start).numpy()
+    mine = filled(wn._fill_kernel(split), start)
+    i, j = np.triu_indices(pad)
+    inside = (j >= split.band_dofs) | (j - i <= split.bandwidth)
+    np.testing.assert_array_equal(mine.numpy()[:, i[inside], j[inside]], own[:, i[inside], j[inside]])
+    assert np.isnan(mine.numpy()[:, i[~inside], j[~inside]]).all()
+    assert (own[:, i[~inside], j[~inside]] == 0).all()  # the true H is zero there
+    wn._zero_outside(split, mine)
+    np.testing.assert_array_equal(mine.numpy()[:, i, j], own[:, i, j])
+    other = filled(wn._fill_kernel(wn.ArrowBand(nv=22, band_dofs=15, bandwidth=2)), start)
+    np.testing.assert_array_equal(other.numpy()[:, i, j], own[:, i, j])  # another nv: all of it
+
+
 def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scene_model):
     pytest.importorskip("warp")
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
-    own = solver._cholesky_factorize_solve
+    own, own_fill = solver._cholesky_factorize_solve, solver._update_gradient_init_h_sparse
     try:
         assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)
         assert solver._cholesky_factorize_solve is wn._factorize_solve
+        assert solver._update_gradient_init_h_sparse is wn._init_h
+        assert wn._init_h(True) is own_fill(True)  # the compact path's H keeps MuJoCo Warp's fill
         assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)  # again: the same, no stacking
         other = wn.ArrowBand(156, 140, 9)
         wn._PLANS[156] = other
@@ -118,6 +162,7 @@ def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scen
     finally:
         wn.uninstall()
     assert solver._cholesky_factorize_solve is own and not wn._PLANS
+    assert solver._update_gradient_init_h_sparse is own_fill and wn._FILL is None
 
 
 @pytest.mark.slow
