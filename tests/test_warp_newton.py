@@ -69,6 +69,13 @@ def test_no_structure_no_plan():
     assert wn.install(mjm) is None
 
 
+def test_discrete_integrator_gets_no_plan():
+    """Its Newton H adds actuator, tendon and flex metrics: no structure is assumed."""
+    mjm = build_model()
+    mjm.opt.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
+    assert wn.hessian_pattern(mjm).all() and wn.plan(wn.hessian_pattern(mjm)) is None
+
+
 def _arrow_band_matrix(rng, split: wn.ArrowBand) -> np.ndarray:
     nv, nb, b = split.nv, split.band_dofs, split.bandwidth
     i, j = np.indices((nv, nv))
