@@ -48,8 +48,8 @@ AT = (1.0, 2.0, 4.0, 7.0)
 
 VARIANTS = {  # the most telling first: a call that runs out of time still has them
     "scene": {},
-    # mjx_dlo._warp_newton's structured Newton factorization instead of MuJoCo Warp's dense one
-    "structured_factorization": {"factorization": "structured"},
+    # MuJoCo Warp's own dense Newton factorization instead of mjx_dlo._warp_newton's structured one
+    "dense_factorization": {"factorization": "dense"},
     # Diagnostics, not candidates: what the constraint solver and the contacts cost at all.
     "no_constraint": {"disable": "mjDSBL_CONSTRAINT"},
     "no_contact": {"disable": "mjDSBL_CONTACT"},

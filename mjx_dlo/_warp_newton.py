@@ -37,12 +37,13 @@ import functools
 import mujoco
 import numpy as np
 
-FACTORIZATIONS = ("dense", "structured")
+FACTORIZATIONS = ("structured", "dense")
 """How MuJoCo Warp's Newton solver factorizes its Hessian (`Simulator`'s `factorization`); the
-first is the default. Dense stays the default until the structured one is timed on a GPU: on
-Warp's CPU device it makes a whole step 1.5-1.8x faster, but a GPU runs the dense one as a tile
-Cholesky with a thread block per world and this one with a thread per world, so the ratio
-need not carry over (README, "A structured Newton factorization")."""
+first is the default. On one H200 (2026-12-17, `benchmarks/results/newton_h200_2026-12-17/`) the
+structured factorization alone takes 0.51 ms against the dense one's 0.97 ms at 4,096 worlds and
+0.56 against 3.76 at 16,384 (the same search direction to 6e-7), and whole episodes run 1.18x
+(explicit 1 ms, 4,096 worlds) and 1.28x (implicit 2 ms, 8,192) faster; "dense" is MuJoCo Warp's
+own, kept for comparison (README, "A structured Newton factorization")."""
 
 _ORIGINAL = None
 _ORIGINAL_FILL = None
@@ -357,13 +358,17 @@ def _outside(split: ArrowBand):
 @functools.cache
 def _fill_kernel(split: ArrowBand):
     """MuJoCo Warp's `_update_gradient_init_h_sparse` kernel (H = M, upper triangle, identity on
-    padded dofs, one thread per entry; same arguments), writing for models of `split.nv` dofs
-    only the entries in `split`'s pattern: the structured factorization reads no others, and on
-    Warp's CPU device the dense fill was the heaviest kernel left (6-13 ms of a 20-30 ms step)."""
+    padded dofs; same arguments and launch: one thread per upper-triangle entry), writing for
+    models of `split.nv` dofs only the entries in `split`'s pattern: the structured
+    factorization reads no others. Its first threads map straight onto the pattern's entries
+    (row by row: the band, then the arrow's and padding's columns; then the trailing block's
+    triangle) and the rest, ~80 % here, return at once: on an H200 the fill took as long with
+    the other entries merely skipped (0.41 against 0.45 ms at 4,096 worlds), bound by its
+    threads' own work rather than by its writes."""
     import warp as wp
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
-    planned, outside = split.nv, _outside(split)
+    planned, nb, b, outside = split.nv, split.band_dofs, split.bandwidth, _outside(split)
 
     @wp.kernel(module="unique", enable_backward=False)
     def fill(
@@ -373,9 +378,32 @@ def _fill_kernel(split: ArrowBand):
         worldid, elementid = wp.tid()
         if ctx_done_in[worldid]:
             return
-        i, j = solver._upper_triangle_index(elementid, ctx_h_out.shape[1])
-        if nv == planned and outside(i, j):
-            return
+        n = ctx_h_out.shape[1]
+        tail = n - nb  # the arrow's dofs and the padding
+        width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
+        count = nb * width + tail * (tail + 1) // 2
+        i = int(0)
+        j = int(0)
+        if nv == planned and count <= n * (n + 1) // 2:
+            if elementid >= count:
+                return
+            if elementid < nb * width:
+                i = elementid // width
+                r = elementid - i * width
+                if r <= b:
+                    j = i + r
+                    if j >= nb:  # past the band's end
+                        return
+                else:
+                    j = nb + r - b - 1
+            else:
+                a, c = solver._upper_triangle_index(elementid - nb * width, tail)
+                i = nb + a
+                j = nb + c
+        else:
+            i, j = solver._upper_triangle_index(elementid, n)
+            if nv == planned and outside(i, j):
+                return
         if j >= nv:  # identity on padded dofs keeps the factorization well conditioned
             ctx_h_out[worldid, i, j] = wp.where(i == j, 1.0, 0.0)
             return

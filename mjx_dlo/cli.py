@@ -157,8 +157,8 @@ def parser() -> argparse.ArgumentParser:
                        help="constraint solver tolerance, e.g. 1e-6,1e-4 (whether MuJoCo Warp's float32 solver "
                             "reaches the scene's 1e-6 sooner or later decides how many iterations a batch runs)")
     bench.add_argument("--factorization", type=_list(_choice(FACTORIZATIONS)), default=(FACTORIZATIONS[0],),
-                       help="warp: the Newton Hessian's factorization, e.g. dense,structured (MuJoCo Warp's "
-                            "dense one, or the rod's band and the arm's arrow only: the same solution but for rounding)")
+                       help="warp: the Newton Hessian's factorization, e.g. structured,dense (the rod's band and "
+                            "the arm's arrow only, or MuJoCo Warp's dense one: the same solution but for rounding)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")

@@ -71,9 +71,9 @@ class Simulator:
         """`njmax`: MuJoCo Warp's constraint rows per world (default `constraints_per_world`);
         a bound below an episode's rows drops constraints, so it is a benchmark's knob.
         `factorization` (warp only): how MuJoCo Warp's Newton solver factorizes its Hessian,
-        "dense" (MuJoCo Warp's own) or "structured" (`mjx_dlo._warp_newton`: the rod's band and
-        the arm's arrow only); the same solution but for float32 rounding. It is set for the
-        whole process, so the last Simulator built decides."""
+        "structured" (`mjx_dlo._warp_newton`: the rod's band and the arm's arrow only; faster
+        on a GPU) or "dense" (MuJoCo Warp's own); the same solution but for float32 rounding. It
+        is set for the whole process, so the last Simulator built decides."""
         self.cable, self.scene, self.panda, self.probe = cable, scene, panda, probe
         self.impl = resolve_impl(impl)
         self.mj_model = build_model(cable, scene, panda)

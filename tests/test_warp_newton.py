@@ -4,6 +4,8 @@ either factorization."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -112,7 +114,11 @@ def test_factorization_solves_like_dense_linear_algebra(split):
     assert (out[1] == 7.0).all() and search_dot.numpy()[1] == 0.0  # a finished world is left alone
 
 
-def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only():
+@pytest.mark.parametrize("split, pad", [
+    (wn.ArrowBand(nv=21, band_dofs=15, bandwidth=2), 24),  # threads mapped onto the pattern
+    (wn.ArrowBand(nv=10, band_dofs=9, bandwidth=8), 12),  # a pattern with more entries than threads map
+], ids=["mapped", "per-entry"])
+def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only(split, pad):
     """The pattern-only H = M fill writes what MuJoCo Warp's own fill writes inside the
     pattern (and the padded identity), nothing outside it; zeroing the outside then gives
     MuJoCo Warp's whole upper triangle, as its dense factorization needs on a fallback path."""
@@ -121,7 +127,7 @@ def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only():
 
     wp.set_device("cpu")
     rng = np.random.default_rng(1)
-    split, pad, worlds = wn.ArrowBand(nv=21, band_dofs=15, bandwidth=2), 24, 2
+    worlds = 2
     dense = _arrow_band_matrix(rng, split)  # M's own entries: any values in the pattern
     elemid = np.full((split.nv, split.nv), -1, np.int32)
     rows, cols = np.tril_indices(split.nv)
@@ -147,7 +153,7 @@ def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only():
     assert (own[:, i[~inside], j[~inside]] == 0).all()  # the true H is zero there
     wn._zero_outside(split, mine)
     np.testing.assert_array_equal(mine.numpy()[:, i, j], own[:, i, j])
-    other = filled(wn._fill_kernel(wn.ArrowBand(nv=22, band_dofs=15, bandwidth=2)), start)
+    other = filled(wn._fill_kernel(dataclasses.replace(split, nv=split.nv + 1)), start)
     np.testing.assert_array_equal(other.numpy()[:, i, j], own[:, i, j])  # another nv: all of it
 
 
