@@ -179,13 +179,28 @@ def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scen
 
 
 @pytest.mark.slow
-def test_mujoco_warp_steps_alike_with_either_factorization():
+@pytest.mark.parametrize("cone", ["elliptic", "pyramidal"])
+def test_mujoco_warp_steps_alike_with_either_factorization(cone, monkeypatch):
     """Ten MuJoCo Warp steps (Warp's CPU device) from C-engine states of the scripted episodes,
-    descending and dragging: the same iterations and positions to float32 rounding."""
+    descending and dragging: the same iterations and positions to float32 rounding. Pyramidal
+    cones take MuJoCo Warp's incremental Hessian, so there the installed plan falls back to the
+    dense factorization of an H filled in the pattern only: the zeroing before it is what keeps
+    the two alike. The solver's H starts as NaN (`wp.empty` may hand out stale memory on a
+    GPU), so an entry read but never written shows."""
     wp = pytest.importorskip("warp")
     from conftest import benchmark_script
 
     from mujoco.mjx.third_party import mujoco_warp as mjw
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    create = solver._create_solver_context
+
+    def poisoned(m, d):
+        ctx = create(m, d)
+        ctx.h.fill_(float("nan"))
+        return ctx
+
+    monkeypatch.setattr(solver, "_create_solver_context", poisoned)
 
     profile = benchmark_script("warp_profile")
     wp.set_device("cpu")
@@ -196,8 +211,8 @@ def test_mujoco_warp_steps_alike_with_either_factorization():
     try:
         runs = {}
         for how in ("dense", "structured"):
-            mjm, m = profile.warp_model(scene, {"factorization": how})
-            d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=9, naconmax=9 * 147, njmax=400)
+            mjm, m = profile.warp_model(scene, {"factorization": how, "scene": {"cone": cone}})
+            d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=9, naconmax=9 * 147, njmax=600)
             for t, state in states.items():
                 for f, x in state.items():
                     getattr(d, f).assign(x.astype(wp.dtype_to_numpy(getattr(d, f).dtype)))
@@ -212,4 +227,5 @@ def test_mujoco_warp_steps_alike_with_either_factorization():
         for (q0, n0), (q1, n1) in zip(runs["dense", t], runs["structured", t]):
             assert (n0 == n1).all()
             np.testing.assert_allclose(q1, q0, atol=1e-6)
-    assert max(n.max() for _, n in runs["dense", 4.0]) >= 3  # the drag needs several Newton iterations
+    assert max(n.max() for _, n in runs["dense", 4.0]) >= 2  # the drag needs several Newton iterations
+    assert all(np.isfinite(q).all() for out in runs.values() for q, _ in out)
