@@ -66,7 +66,7 @@ def resources(kernel, arch: int, ptxas: str, isa: str, workdir: str) -> dict:
     files = wp.compile_aot_module(kernel.module, arch=arch, module_dir=workdir, use_ptx=True)
     text = open(files[0], "rb").read().replace(b"\0", b"").decode()
     written = re.search(r"^\.version ([\d.]+)", text, re.M).group(1)
-    if tuple(map(int, written.split("."))) > tuple(map(int, isa.split("."))):
+    if _version(written) > _version(isa):
         text = re.sub(r"^\.version [\d.]+", f".version {isa}", text, count=1, flags=re.M)
     ptx = os.path.join(workdir, "kernel.ptx")
     with open(ptx, "w") as f:

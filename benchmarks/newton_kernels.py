@@ -36,9 +36,7 @@ LAUNCHES = 5
 def hessians(split, nv_pad: int, nworld: int, rng: np.random.Generator, distinct: int = 8) -> np.ndarray:
     """(nworld, nv_pad, nv_pad) float32: `distinct` random SPD matrices in `split`'s pattern,
     tiled over the worlds, identity on the padded dofs, as MuJoCo Warp pads its H."""
-    nv, nb, b = split.nv, split.band_dofs, split.bandwidth
-    i, j = np.indices((nv, nv))
-    mask = (np.abs(i - j) <= b) | (i >= nb) | (j >= nb)
+    nv, mask = split.nv, split.mask()
     base = np.zeros((distinct, nv_pad, nv_pad), np.float32)
     for k in range(distinct):
         a = rng.normal(size=(nv, nv)) * mask

@@ -78,9 +78,22 @@ class ArrowBand:
         nb, b, k = self.band_dofs, self.bandwidth, self.arrow_dofs
         return nb * (b + 1 + k) * b + k * k * self.nv // 2
 
+    def mask(self, n: int | None = None) -> np.ndarray:
+        """(n, n) bool, n >= nv (default nv): the entries this pattern may hold, dofs past nv
+        (MuJoCo Warp's padding) counted with the dense trailing block."""
+        i, j = np.indices((n or self.nv,) * 2)
+        return (np.abs(i - j) <= self.bandwidth) | (i >= self.band_dofs) | (j >= self.band_dofs)
+
+    @property
+    def mapped_fill(self) -> bool:
+        """Whether the pattern's upper-triangle entries, band rows at their full width, are
+        fewer than the whole upper triangle's, so that a fill launched over the latter can
+        give each of them a thread (`_fill_kernel`); true unless the band is wider than
+        about half its dofs."""
+        return 2 * self.bandwidth + 1 <= self.band_dofs
+
     def covers(self, pattern: np.ndarray) -> bool:
-        i, j = np.nonzero(np.triu(pattern))
-        return bool(np.all((j >= self.band_dofs) | (j - i <= self.bandwidth)))
+        return not (np.triu(pattern) & ~self.mask()).any()
 
 
 def _body_dofs(mjm: mujoco.MjModel) -> list[set[int]]:
@@ -368,7 +381,7 @@ def _fill_kernel(split: ArrowBand):
     import warp as wp
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
-    planned, nb, b, outside = split.nv, split.band_dofs, split.bandwidth, _outside(split)
+    planned, nb, b, outside, mapped = split.nv, split.band_dofs, split.bandwidth, _outside(split), split.mapped_fill
 
     @wp.kernel(module="unique", enable_backward=False)
     def fill(
@@ -379,13 +392,12 @@ def _fill_kernel(split: ArrowBand):
         if ctx_done_in[worldid]:
             return
         n = ctx_h_out.shape[1]
-        tail = n - nb  # the arrow's dofs and the padding
-        width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
-        count = nb * width + tail * (tail + 1) // 2
         i = int(0)
         j = int(0)
-        if nv == planned and count <= n * (n + 1) // 2:
-            if elementid >= count:
+        if wp.static(mapped) and nv == planned:
+            tail = n - nb  # the arrow's dofs and the padding
+            width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
+            if elementid >= nb * width + tail * (tail + 1) // 2:
                 return
             if elementid < nb * width:
                 i = elementid // width

@@ -74,6 +74,8 @@ class Simulator:
         "structured" (`mjx_dlo._warp_newton`: the rod's band and the arm's arrow only; faster
         on a GPU) or "dense" (MuJoCo Warp's own); the same solution but for float32 rounding. It
         is set for the whole process, so the last Simulator built decides."""
+        if factorization not in FACTORIZATIONS:
+            raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         self.cable, self.scene, self.panda, self.probe = cable, scene, panda, probe
         self.impl = resolve_impl(impl)
         self.mj_model = build_model(cable, scene, panda)
@@ -81,8 +83,6 @@ class Simulator:
         self.kinematics = controller.arm_kinematics()
         self.model = mjx.put_model(self.mj_model, impl=self.impl)
         extra = {}
-        if factorization not in FACTORIZATIONS:
-            raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         self.factorization = factorization if self.impl == "warp" else None
         if self.impl == "warp":
             _warp_newton.use(self.mj_model, factorization)

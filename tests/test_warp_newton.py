@@ -79,10 +79,8 @@ def test_discrete_integrator_gets_no_plan():
 
 
 def _arrow_band_matrix(rng, split: wn.ArrowBand) -> np.ndarray:
-    nv, nb, b = split.nv, split.band_dofs, split.bandwidth
-    i, j = np.indices((nv, nv))
-    mask = (np.abs(i - j) <= b) | (i >= nb) | (j >= nb)
-    a = rng.normal(size=(nv, nv)) * mask
+    nv = split.nv
+    a = rng.normal(size=(nv, nv)) * split.mask()
     return (a + a.T) / 2 + np.eye(nv) * (2 * nv)  # symmetric, diagonally dominant: positive definite
 
 
@@ -147,7 +145,7 @@ def test_pattern_fill_writes_mujoco_warps_entries_in_the_pattern_only(split, pad
     own = filled(solver._update_gradient_init_h_sparse(False), start).numpy()
     mine = filled(wn._fill_kernel(split), start)
     i, j = np.triu_indices(pad)
-    inside = (j >= split.band_dofs) | (j - i <= split.bandwidth)
+    inside = split.mask(pad)[i, j]
     np.testing.assert_array_equal(mine.numpy()[:, i[inside], j[inside]], own[:, i[inside], j[inside]])
     assert np.isnan(mine.numpy()[:, i[~inside], j[~inside]]).all()
     assert (own[:, i[~inside], j[~inside]] == 0).all()  # the true H is zero there
