@@ -389,16 +389,17 @@ def _fill_kernel(split: ArrowBand):
         ctx_done_in: wp.array[bool], ctx_h_out: wp.array3d[float],
     ):
         worldid, elementid = wp.tid()
+        n = ctx_h_out.shape[1]
+        tail = n - nb  # the arrow's dofs and the padding
+        width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
+        # The idle threads leave on arithmetic alone, before the memory read below.
+        if wp.static(mapped) and nv == planned and elementid >= nb * width + tail * (tail + 1) // 2:
+            return
         if ctx_done_in[worldid]:
             return
-        n = ctx_h_out.shape[1]
         i = int(0)
         j = int(0)
         if wp.static(mapped) and nv == planned:
-            tail = n - nb  # the arrow's dofs and the padding
-            width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
-            if elementid >= nb * width + tail * (tail + 1) // 2:
-                return
             if elementid < nb * width:
                 i = elementid // width
                 r = elementid - i * width

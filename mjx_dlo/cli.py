@@ -159,6 +159,9 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--factorization", type=_list(_choice(FACTORIZATIONS)), default=(FACTORIZATIONS[0],),
                        help="warp: the Newton Hessian's factorization, e.g. structured,dense (the rod's band and "
                             "the arm's arrow only, or MuJoCo Warp's dense one: the same solution but for rounding)")
+    bench.add_argument("--finger-solref", type=_list(_positive(float)), default=(SCENE.finger_solref[0] * 1e3,),
+                       help="the finger pads' contact time constant [ms], e.g. 2,8 (the accurate implicit 2 ms "
+                            "setting needs 8: MuJoCo clamps a time constant below two steps)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
@@ -393,9 +396,11 @@ def bench(args) -> dict:
     if args.training:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
-        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz)
+        configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz,
+                        finger_solref=tc * 1e-3)
                    for impl in args.impl for b in args.bending for dt in args.timestep for j in args.jacobian
-                   for tol in args.tolerance for fz in args.factorization for n in args.envs]
+                   for tol in args.tolerance for tc in args.finger_solref for fz in args.factorization
+                   for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations) if args.training else \
             bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
@@ -410,10 +415,11 @@ def bench(args) -> dict:
 
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
                   base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None,
-                  tolerance: float | None = None, factorization: str = FACTORIZATIONS[0]) -> dict:
+                  tolerance: float | None = None, factorization: str = FACTORIZATIONS[0],
+                  finger_solref: float | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
-    Jacobian layout and solver tolerance; `njmax` MuJoCo Warp's constraint rows per world and
+    Jacobian layout, solver tolerance and finger contacts' time constant [s]; `njmax` MuJoCo Warp's constraint rows per world and
     `factorization` its Newton factorization (both `Simulator`'s)."""
     import dataclasses
 
@@ -424,7 +430,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     from mjx_dlo.sim import Simulator
 
     scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending,
-                                jacobian=jacobian or base.jacobian, tolerance=tolerance or base.tolerance)
+                                jacobian=jacobian or base.jacobian, tolerance=tolerance or base.tolerance,
+                                finger_solref=(finger_solref or base.finger_solref[0], base.finger_solref[1]))
     try:
         sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax, factorization=factorization)
     except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
@@ -450,7 +457,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
         "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
-        "tolerance": scene.tolerance, "factorization": sim.factorization, "device": str(jax.devices()[0]),
+        "tolerance": scene.tolerance, "finger_solref": scene.finger_solref[0], "factorization": sim.factorization, "device": str(jax.devices()[0]),
         "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),
