@@ -24,7 +24,7 @@ import json
 import sys
 
 from mjx_dlo.cli import UsageError, _list, _Parser, _positive, mode_or_designed
-from mjx_dlo.config import MODES
+from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.preset import PRESETS
 
@@ -55,6 +55,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
     p.add_argument("--envs", type=_positive(int), help="parallel simulated episodes (default 256; a preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
+    p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
+                   help="the physics of every episode: explicit_1ms (default) or implicit_2ms (half the steps; "
+                        "positions within 1 mm, derivatives in E rougher: README)")
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
     p.add_argument("--batch-size", type=_positive(int), default=64)
@@ -87,7 +90,8 @@ def _active_config(args, episodes: int):
     from mjx_dlo.active import ActiveConfig
 
     return ActiveConfig(envs=args.envs or 256, episodes=episodes, seed=args.seed,
-                        checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update)
+                        checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
+                        scene=args.scene)
 
 
 def _active(args) -> dict:
@@ -135,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
 
             result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs or 256,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
-                                   quiet=args.quiet, overwrite=args.overwrite, modes=args.modes)
+                                   quiet=args.quiet, overwrite=args.overwrite, modes=args.modes, scene=args.scene)
     except (UsageError, InputError, RunError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -48,6 +48,7 @@ from models.trajectory import TrajectoryEstimator
 from mjx_dlo import data as datasets
 from mjx_dlo import ppo, replay, rewards
 from mjx_dlo._xla import classic_jit
+from mjx_dlo.config import DEFAULT_SCENE, SCENES
 from mjx_dlo.supervised import _read_json, _write_json
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.progress import Progress
@@ -134,6 +135,8 @@ class ActiveConfig:
     loses at most this many."""
     reward: rewards.RewardConfig = rewards.RewardConfig()
     """Coefficients of eq. (2)."""
+    scene: str = DEFAULT_SCENE
+    """Which of `config.SCENES` the episodes run in (time step, bending integration, contacts)."""
 
     def __post_init__(self):
         for name in ("envs", "episodes", "bc_episodes", "bc_steps", "pretrain_episodes", "pretrain_steps", "buffer",
@@ -145,6 +148,8 @@ class ActiveConfig:
                              f"({self.episodes_per_update}); pick a multiple or pass --episodes-per-update")
         if self.buffer < self.envs:
             raise InputError(f"the replay buffer ({self.buffer}) must hold at least one iteration ({self.envs})")
+        if self.scene not in SCENES:
+            raise InputError(f"unknown scene {self.scene!r}: choose one of {', '.join(SCENES)}")
 
     @property
     def iterations(self) -> int:
@@ -503,11 +508,18 @@ HISTORY_FIELDS = ("iteration", "episodes", "mae", "rmse", "return", "shape", "be
                   "approx_kl", "clip_fraction", "action_std", "seconds")
 
 
-def _spec_of(config: ActiveConfig, env, devices: int) -> dict:
+def config_spec(config: ActiveConfig) -> dict:
+    """The config as run.json keeps it (JSON types): what a resumed run must agree on."""
     spec = dataclasses.asdict(config)
     spec.pop("episodes")  # a resumed run may be extended
-    return {"task": "active", "schema": RUN_SCHEMA, "config": spec, "environment": getattr(env, "spec", {}),
-            "devices": devices}
+    if spec["scene"] == DEFAULT_SCENE:  # the specs of runs made before named scenes stay valid
+        del spec["scene"]
+    return json.loads(json.dumps(spec))
+
+
+def _spec_of(config: ActiveConfig, env, devices: int) -> dict:
+    return {"task": "active", "schema": RUN_SCHEMA, "config": config_spec(config),
+            "environment": getattr(env, "spec", {}), "devices": devices}
 
 
 class _Checkpoints:
@@ -551,10 +563,10 @@ def _write_history(path: str, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def make_env(impl: str, envs_per_device: int):
+def make_env(impl: str, envs_per_device: int, scene: str = DEFAULT_SCENE):
     from mjx_dlo.env import ActiveProbe
 
-    return ActiveProbe(impl=impl, nworld=envs_per_device)
+    return ActiveProbe(impl=impl, nworld=envs_per_device, scene=SCENES[scene])
 
 
 def side_batch(config: ActiveConfig, episodes: int) -> int:
@@ -574,7 +586,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     checkpoint, before an iteration that would not finish in time (status 'paused')."""
     started = time.time()
     devices = list(devices if devices is not None else jax.devices())
-    env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices)))  # noqa: E731
+    env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
     env = env_for(config.envs)
     trainer = Trainer(env, config, devices)
     side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes, eval_episodes))
@@ -742,7 +754,7 @@ def load(run: str, impl: str = "auto", env=None, devices=None, envs: int | None 
         raise InputError(f"{run} was trained on {trained_on} devices and its checkpoint (the replay buffer's "
                          f"shards) needs as many; this process has {len(devices)}")
     devices = devices[:trained_on]
-    env = env if env is not None else make_env(impl, config.envs // len(devices))
+    env = env if env is not None else make_env(impl, config.envs // len(devices), config.scene)
     trainer = Trainer(env, config, devices)
     ckpt = _Checkpoints(run)
     if ckpt.latest() is None:
@@ -801,8 +813,8 @@ def native_rollout(trainer: Trainer, learner: Learner | None, stiffness: float, 
     from mjx_dlo.native import NativeSimulator
     from mjx_dlo.sim import STATE_LAYOUT
 
-    sim = sim if sim is not None else NativeSimulator()
     network, env = trainer.network, trainer.env
+    sim = sim if sim is not None else NativeSimulator(scene=env.sim.scene)
     start = probes.plan(2, sim.cable, sim.scene, sim.probe)
 
     @jax.jit

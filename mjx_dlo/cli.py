@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from mjx_dlo.config import E_MAX, E_MIN, MODES, PROBE, SCENE, Scene, phi_from_stiffness
+from mjx_dlo.config import DEFAULT_SCENE, E_MAX, E_MIN, MODES, PROBE, SCENE, SCENES, Scene, phi_from_stiffness
 from mjx_dlo.errors import InputError
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo.rod import INTEGRATIONS as BENDING
@@ -136,6 +136,9 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto",
                      help="auto: warp on a GPU, else native (C MuJoCo, one episode at a time: on a CPU "
                           "faster than MJX)")
+    gen.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
+                     help="the physics: explicit_1ms (the scene of everything by default) or implicit_2ms "
+                          "(half the steps; positions within 1 mm, derivatives in E rougher: README)")
     gen.add_argument("--max-slip-mm", type=_positive(float), default=5.0,
                      help="an episode whose grasped point slips more than this [mm] is rejected")
     gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
@@ -146,9 +149,12 @@ def parser() -> argparse.ArgumentParser:
                        help="parallel environments, e.g. 1024,4096,16384")
     bench.add_argument("--impl", type=_list(_choice(("auto", "jax", "warp"))), default=("auto",),
                        help="MJX implementations, e.g. jax,warp")
-    bench.add_argument("--bending", type=_list(_choice(BENDING)), default=(SCENE.bending_integration,),
+    bench.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
+                       help="the scene whose settings the options below change (their defaults: its own); "
+                            "--training runs in it")
+    bench.add_argument("--bending", type=_list(_choice(BENDING)),
                        help="bending integration, e.g. explicit,implicit")
-    bench.add_argument("--timestep", type=_list(_timestep), default=(SCENE.timestep * 1e3,),
+    bench.add_argument("--timestep", type=_list(_timestep),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
     bench.add_argument("--jacobian", type=_list(_choice(OPTIONS["jacobian"])), default=(SCENE.jacobian,),
                        help="constraint Jacobian layout, e.g. sparse,dense (the same physics but for rounding; "
@@ -159,7 +165,7 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--factorization", type=_list(_choice(FACTORIZATIONS)), default=(FACTORIZATIONS[0],),
                        help="warp: the Newton Hessian's factorization, e.g. structured,dense (the rod's band and "
                             "the arm's arrow only, or MuJoCo Warp's dense one: the same solution but for rounding)")
-    bench.add_argument("--finger-solref", type=_list(_positive(float)), default=(SCENE.finger_solref[0] * 1e3,),
+    bench.add_argument("--finger-solref", type=_list(_positive(float)),
                        help="the finger pads' contact time constant [ms], e.g. 2,8 (the accurate implicit 2 ms "
                             "setting needs 8: MuJoCo clamps a time constant below two steps)")
     bench.add_argument("--seconds", type=_positive(float), default=PROBE.duration,
@@ -380,7 +386,7 @@ def generate(args) -> dict:
     from mjx_dlo import data
 
     impl = data.resolve_generation_impl(args.impl)
-    gen = data.Generation.of(args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3)
+    gen = data.Generation.of(args.mode, seed=args.seed, impl=impl, max_slip=args.max_slip_mm * 1e-3, scene=args.scene)
     meta = data.generate(args.out, gen, args.episodes, envs=args.envs, overwrite=args.overwrite, quiet=args.quiet)
     return {k: meta[k] for k in ("mode", "episodes", "attempted", "rejected", "rejected_by_reason", "impl",
                                  "episodes_per_s")} | {"out": args.out}
@@ -393,17 +399,19 @@ def bench(args) -> dict:
     if args.out and not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
         raise InputError(f"output directory {os.path.dirname(os.path.abspath(args.out))} does not exist")
     runs = []
+    base = SCENES[args.scene]
     if args.training:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
         configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz,
                         finger_solref=tc * 1e-3)
-                   for impl in args.impl for b in args.bending for dt in args.timestep for j in args.jacobian
-                   for tol in args.tolerance for tc in args.finger_solref for fz in args.factorization
-                   for n in args.envs]
+                   for impl in args.impl for b in args.bending or (base.bending_integration,)
+                   for dt in args.timestep or (base.timestep * 1e3,) for j in args.jacobian
+                   for tol in args.tolerance for tc in args.finger_solref or (base.finger_solref[0] * 1e3,)
+                   for fz in args.factorization for n in args.envs]
     for config in configs:
-        result = bench_training(**config, iterations=args.iterations) if args.training else \
-            bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax)
+        result = bench_training(**config, iterations=args.iterations, scene=args.scene) if args.training else \
+            bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax, base=base)
         line = json.dumps(result)
         print(line, flush=True)
         if args.out:
@@ -464,19 +472,20 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     }
 
 
-def bench_training(envs: int, impl: str, iterations: int) -> dict:
+def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_SCENE) -> dict:
     """Active-perception training, end to end (phases 1-2, compile, `iterations` phase-3
-    iterations of `envs` episodes), in a temporary run directory."""
+    iterations of `envs` episodes) in `scene` (a `config.SCENES` name), in a temporary run
+    directory."""
     import jax
 
     from mjx_dlo.active import ActiveConfig, train
 
     with tempfile.TemporaryDirectory() as run:
         t0 = time.perf_counter()
-        summary = train(os.path.join(run, "bench"), ActiveConfig(envs=envs, episodes=envs * iterations),
+        summary = train(os.path.join(run, "bench"), ActiveConfig(envs=envs, episodes=envs * iterations, scene=scene),
                         impl=impl, quiet=True, eval_episodes=0)
         wall = time.perf_counter() - t0
-    return {"what": "training", "envs": envs, "impl": impl, "iterations": iterations,
+    return {"what": "training", "envs": envs, "impl": impl, "scene": scene, "iterations": iterations,
             "episodes": summary["episodes"], "end_to_end_s": wall, "seconds": summary["seconds"],
             **{k: summary.get(k) for k in ("episodes_per_s", "episodes_per_s_end_to_end", "env_steps_per_s",
                                            "physics_steps_per_s")}, "device": str(jax.devices()[0])}

@@ -19,16 +19,20 @@ import numpy as np
 
 from mjx_dlo import data as datasets
 from mjx_dlo import probes, supervised
-from mjx_dlo.config import MODES
+from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
 from mjx_dlo.errors import DataError, RunError
 from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_name
 
 
 def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
                   data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
-                  quiet: bool = False, overwrite: bool = False, modes: tuple[probes.ModeSpec, ...] = MODES) -> dict:
-    """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs)."""
+                  quiet: bool = False, overwrite: bool = False, modes: tuple[probes.ModeSpec, ...] = MODES,
+                  scene: str = DEFAULT_SCENE) -> dict:
+    """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs), their
+    episodes run in `scene` (one of `config.SCENES`)."""
     impl = datasets.resolve_generation_impl(impl)
+    if scene not in SCENES:
+        raise DataError(f"unknown scene {scene!r}: choose one of {', '.join(SCENES)}")
     by_key = {m if isinstance(m, int) else probes.mode(m).label: m for m in modes}
     if len(by_key) != len(modes):
         raise DataError("each mode may appear once (and one designed probe at most)")
@@ -43,6 +47,8 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     spec = {"schema": supervised.RUN_SCHEMA, "task": "compare-modes", "episodes": episodes,
             "modes": [m if isinstance(m, int) else probes.mode(m).as_dict() for m in modes],
             "impl": impl, "data_seed": data_seed, "train": dataclasses.asdict(config)}
+    if scene != DEFAULT_SCENE:  # the specs of runs made before named scenes stay valid
+        spec["scene"] = scene
     spec_path = os.path.join(out, "run.json")
     if os.path.isdir(out) and os.listdir(out) and not overwrite:
         if not os.path.exists(spec_path):
@@ -68,7 +74,8 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     for m in modes:
         data_dirs[m] = os.path.join(data_root, f"mode{m}")
         t0 = time.perf_counter()
-        meta = datasets.generate(data_dirs[m], datasets.Generation.of(by_key[m], seed=data_seed, impl=impl), episodes,
+        meta = datasets.generate(data_dirs[m], datasets.Generation.of(by_key[m], seed=data_seed, impl=impl,
+                                                                            scene=scene), episodes,
                                  envs=envs, quiet=quiet)
         clock(f"generate_mode{m}_s", t0)
         timings[f"rejected_mode{m}"] = meta["rejected"]

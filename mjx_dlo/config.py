@@ -247,6 +247,20 @@ class Probe:
 
 CABLE = Cable()
 SCENE = Scene()
+SCENES = {
+    "explicit_1ms": SCENE,
+    "implicit_2ms": dataclasses.replace(SCENE, timestep=2e-3, bending_integration="implicit",
+                                        finger_solref=(0.008, 1.0)),
+}
+"""Named scenes a dataset, a training run or the paper preset can run in (`--scene`).
+explicit_1ms is the scene of everything by default. implicit_2ms takes half the physics steps
+and keeps every tracked node within 1 mm of the C engine's 0.25 ms references in MuJoCo Warp
+(README, "Implicit bending and the time step"; its fingers' 8 ms contacts keep the time
+constant above MuJoCo's 2-step floor); its episodes' derivatives with respect to E are rougher
+(18-40 % where explicit 1 ms is 4-10 %), so the identifiability, identification and probe-design
+tools keep explicit_1ms."""
+DEFAULT_SCENE = "explicit_1ms"
+"""SCENES' name of SCENE."""
 SCENE_FIELDS_ADDED_LATER = {"solver": "newton", "jacobian": "auto"}
 """Scene fields added after datasets and cached references were made, with the values those
 were made at: `scene_identity` leaves them out at these values, so what exists stays valid."""

@@ -32,8 +32,8 @@ from collections.abc import Callable
 import numpy as np
 
 from mjx_dlo import __version__, metrics, probes
-from mjx_dlo.config import (ACTION_DIM, CABLE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
-                            STATE_DIM, phi_from_stiffness, scene_identity, stiffness_from_phi)
+from mjx_dlo.config import (ACTION_DIM, CABLE, DEFAULT_SCENE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
+                            SCENES, STATE_DIM, Scene, phi_from_stiffness, scene_identity, stiffness_from_phi)
 from mjx_dlo.errors import DataError, InputError
 from mjx_dlo.progress import Progress
 
@@ -72,6 +72,8 @@ class Generation:
     design: dict | None = None
     """A designed probe's `probes.Mode` (`Mode.as_dict()`: grasp, pin, heading, timing);
     None for modes 1-3. Part of the identity: another design is another dataset."""
+    scene: str = DEFAULT_SCENE
+    """Which of `config.SCENES` the episodes ran in (time step, bending integration, contacts)."""
 
     def __post_init__(self):
         if self.mode == "designed":
@@ -81,6 +83,10 @@ class Generation:
             raise DataError(f"unknown mode {self.mode!r}: choose one of {', '.join(map(str, MODES))} or designed:DIR")
         elif self.design is not None:
             raise DataError(f"mode {self.mode} takes no design")
+        if self.impl not in ("native", "jax", "warp"):
+            raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
+        if self.scene not in SCENES:
+            raise DataError(f"unknown scene {self.scene!r}: choose one of {', '.join(SCENES)}")
 
     @property
     def probe_mode(self) -> probes.Mode:
@@ -92,8 +98,6 @@ class Generation:
         """The generation of a mode number or a (designed) `probes.Mode`."""
         m = probes.mode(mode)
         return Generation(mode=m.number, design=m.as_dict() if m.number == "designed" else None, **settings)
-        if self.impl not in ("native", "jax", "warp"):
-            raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
 
 
 def resolve_generation_impl(impl: str) -> str:
@@ -107,15 +111,15 @@ def resolve_generation_impl(impl: str) -> str:
     return "native" if impl == "auto" and resolved == "jax" else resolved
 
 
-def physics_constants() -> dict:
-    """Every constant the episodes depend on, with the derived ones, for meta.json."""
+def physics_constants(scene: Scene = SCENE) -> dict:
+    """Every constant the episodes in `scene` depend on, with the derived ones, for meta.json."""
     return {
         "cable": dataclasses.asdict(CABLE) | {
             "vertices": CABLE.vertices, "segment_length": CABLE.segment_length,
             "second_moment": CABLE.second_moment, "linear_density": CABLE.linear_density,
             "tracked_vertices": CABLE.tracked_vertices.tolist(),
         },
-        "scene": dataclasses.asdict(SCENE) | {"substeps": SCENE.substeps},
+        "scene": dataclasses.asdict(scene) | {"substeps": scene.substeps},
         "panda": dataclasses.asdict(PANDA),
         "probe": dataclasses.asdict(PROBE) | {"steps": PROBE.steps},
         "stiffness_range": [E_MIN, E_MAX],
@@ -127,7 +131,10 @@ def identity(gen: Generation) -> dict:
     generation = dataclasses.asdict(gen)
     if generation["design"] is None:  # modes 1-3: the identity of datasets made before designs existed
         del generation["design"]
-    physics = physics_constants() | {"scene": scene_identity(SCENE) | {"substeps": SCENE.substeps}}
+    if generation["scene"] == DEFAULT_SCENE:  # and before named scenes
+        del generation["scene"]
+    scene = SCENES[gen.scene]
+    physics = physics_constants(scene) | {"scene": scene_identity(scene) | {"substeps": scene.substeps}}
     return json.loads(json.dumps({"schema": SCHEMA, "generation": generation, "physics": physics}))
 
 
@@ -169,19 +176,20 @@ Rollout = Callable[[np.ndarray], dict[str, np.ndarray]]
 """A batch of stiffnesses (B,) [Pa] -> features, state, action, nodes0 with leading axis B."""
 
 
-def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int) -> Rollout:
-    """The scripted episodes of a mode on one of the simulators (compiled once per impl and
-    batch size and shared by all modes: the mode enters as data)."""
-    plan = probes.plan(mode)
+def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int, scene: str = DEFAULT_SCENE) -> Rollout:
+    """The scripted episodes of a mode in one of `config.SCENES` on one of the simulators
+    (compiled once per impl, scene and batch size and shared by all modes: the mode enters as
+    data)."""
+    plan = probes.plan(mode, scene=SCENES[scene])
     if impl == "native":
-        sim = _native()
+        sim = _native(scene)
 
         def run(stiffness):
             eps = [sim.episode(float(e), **plan) for e in stiffness]
             return {k: np.stack([np.asarray(ep[k]) for ep in eps]) for k in ("features", "state", "action", "nodes0")}
 
         return run
-    sim = _mjx(impl, envs)
+    sim = _mjx(impl, envs, scene)
 
     def run(stiffness):
         pad = envs - len(stiffness)  # a short last batch reuses the compiled batch size
@@ -195,20 +203,20 @@ def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int) -> Rollout:
 _SIMULATORS: dict = {}
 
 
-def _native():
-    if "native" not in _SIMULATORS:
+def _native(scene: str = DEFAULT_SCENE):
+    if ("native", scene) not in _SIMULATORS:
         from mjx_dlo.native import NativeSimulator
 
-        _SIMULATORS["native"] = NativeSimulator()
-    return _SIMULATORS["native"]
+        _SIMULATORS[("native", scene)] = NativeSimulator(scene=SCENES[scene])
+    return _SIMULATORS[("native", scene)]
 
 
-def _mjx(impl: str, envs: int):
-    if (impl, envs) not in _SIMULATORS:
+def _mjx(impl: str, envs: int, scene: str = DEFAULT_SCENE):
+    if (impl, envs, scene) not in _SIMULATORS:
         from mjx_dlo.sim import Simulator
 
-        _SIMULATORS[(impl, envs)] = Simulator(impl=impl, nworld=envs)
-    return _SIMULATORS[(impl, envs)]
+        _SIMULATORS[(impl, envs, scene)] = Simulator(impl=impl, nworld=envs, scene=SCENES[scene])
+    return _SIMULATORS[(impl, envs, scene)]
 
 
 # -- writing -------------------------------------------------------------------------------
@@ -314,7 +322,7 @@ def prepare(out: str, gen: Generation, overwrite: bool = False) -> dict:
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "fault_policy": "record and skip: rejected ids are stored in their shard and counted here; "
                             "generation continues with the next ids until `episodes` valid ones exist",
-            "time": probes.times(PROBE, SCENE).tolist(), "complete": False}
+            "time": probes.times(PROBE, SCENES[gen.scene]).tolist(), "complete": False}
     _atomic_json(meta_path, meta)
     return meta
 
@@ -353,7 +361,7 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
     rejected = [(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)]
     bar = Progress(episodes, "episodes", f"mode {gen.mode} ", done=min(valid, episodes), quiet=quiet)
     if valid < episodes and rollout is None:
-        rollout = simulator_rollout(gen.probe_mode, gen.impl, envs)
+        rollout = simulator_rollout(gen.probe_mode, gen.impl, envs, gen.scene)
     while valid < episodes:
         ids = np.arange(next_id, next_id + envs)
         stiffness = stiffness_of(gen.seed, ids)

@@ -66,32 +66,31 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     os.makedirs(out, exist_ok=True)
     modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
     modes = compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
-                                  envs=active_config.envs, data_root=data_root, quiet=quiet)
+                                  envs=active_config.envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
-        return write_stages(out, preset, modes_run, active_run, status="paused")
+        return write_stages(out, preset, modes_run, active_run, "paused", active_config.scene)
     if _finished(active_run, active_config):
-        return write_stages(out, preset, modes_run, active_run, status="finished")  # nothing left to run
+        return write_stages(out, preset, modes_run, active_run, "finished", active_config.scene)  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
                            time_limit=left)
-    return write_stages(out, preset, modes_run, active_run, status=summary["status"])
+    return write_stages(out, preset, modes_run, active_run, summary["status"], active_config.scene)
 
 
 def _finished(run: str, config: active.ActiveConfig) -> bool:
     """Whether `run` holds this config's finished, evaluated run (then nothing is left to do;
     any other run goes to `active.train`, which continues it or says why it cannot)."""
-    import json
+    from mjx_dlo.active import config_spec
 
     metrics, spec = _read(os.path.join(run, "metrics.json")), _read(os.path.join(run, "run.json"))
-    wanted = {k: v for k, v in dataclasses.asdict(config).items() if k != "episodes"}
     return bool(metrics and spec and metrics.get("status") == "finished"
                 and metrics.get("episodes", 0) >= config.episodes
-                and spec.get("config") == json.loads(json.dumps(wanted))
+                and spec.get("config") == config_spec(config)
                 and os.path.exists(os.path.join(run, "eval.json")))
 
 
-def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str) -> dict:
-    """stages.json and stages.md from what the two stages wrote."""
+def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str, scene: str) -> dict:
+    """stages.json and stages.md from what the two stages wrote (in `scene`, a `config.SCENES` name)."""
     from mjx_dlo.data import _atomic_json
     from mjx_dlo.figures import PAPER_MAE
 
@@ -104,7 +103,7 @@ def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, stat
         stages.append(("active_eval", evaluation["seconds"]))
     modes = _read(os.path.join(modes_run, "summary.json")) or {}
     result = {
-        "preset": dataclasses.asdict(preset), "status": status,
+        "preset": dataclasses.asdict(preset), "scene": scene, "status": status,
         "stages": [{"stage": name, "seconds": round(float(s), 2)} for name, s in stages],
         "total_seconds": round(float(sum(s for _, s in stages)), 2),
         "modes": {m: {"mae": s["mae"], "rmse": s["rmse"], "paper_mae": PAPER_MAE.get(int(m))} for m, s in modes.items()},
@@ -118,7 +117,7 @@ def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, stat
 
 
 def _markdown(r: dict) -> str:
-    lines = [f"# The paper's pipeline ({r['preset']['name']} preset): {r['status']}", "",
+    lines = [f"# The paper's pipeline ({r['preset']['name']} preset, scene {r['scene']}): {r['status']}", "",
              "| stage | wall time [s] |", "| --- | --- |"]
     lines += [f"| {s['stage']} | {s['seconds']:.1f} |" for s in r["stages"]]
     lines += [f"| **total** | **{r['total_seconds']:.1f}** |", "",

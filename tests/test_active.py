@@ -413,6 +413,12 @@ def test_active_config_validates_and_derives():
         active.ActiveConfig(envs=8, episodes_per_update=4, buffer=4)
     with pytest.raises(InputError, match="minibatch"):
         active.ActiveConfig(minibatch=0)
+    with pytest.raises(InputError, match="unknown scene 'fast'"):
+        active.ActiveConfig(scene="fast")
+    # The default scene stays out of run.json (runs made before named scenes still resume);
+    # another one is part of what a resumed run must agree on.
+    assert "scene" not in active.config_spec(active.ActiveConfig())
+    assert active.config_spec(active.ActiveConfig(scene="implicit_2ms"))["scene"] == "implicit_2ms"
     cfg = active.ActiveConfig(envs=8, episodes=30, episodes_per_update=4, buffer=64, estimator_batch=16,
                               estimator_replay=3, checkpoint_every=20)
     assert cfg.iterations == 4  # 30 episodes rounded up to whole iterations of 8

@@ -10,7 +10,7 @@ import pytest
 from conftest import synthetic_rollout
 
 from mjx_dlo import cli, data
-from mjx_dlo.config import E_MAX, E_MIN, phi_from_stiffness
+from mjx_dlo.config import DEFAULT_SCENE, E_MAX, E_MIN, phi_from_stiffness
 from mjx_dlo.errors import DataError
 
 def _arrays(path, n=None):
@@ -179,7 +179,7 @@ def test_generate_refuses_an_existing_dataset_of_another_mode(tmp_path, capsys, 
 def test_generate_command_with_the_c_engine(tmp_path, capsys, native, native_episodes):
     """A real 8 s episode of Mode 3 through the command line, in C MuJoCo (the session's
     compiled simulator), equal to the same episode run directly."""
-    data._SIMULATORS["native"] = native
+    data._SIMULATORS[("native", DEFAULT_SCENE)] = native
     out = tmp_path / "real"
     stiffness = float(data.stiffness_of(11, [0])[0])
     assert cli.main(["generate", "--mode", "3", "--episodes", "1", "--envs", "1", "--impl", "native", "--seed", "11",
@@ -197,3 +197,41 @@ def test_generate_command_with_the_c_engine(tmp_path, capsys, native, native_epi
     meta = ds.meta
     assert meta["environment"]["mujoco"] == "3.17.0" and meta["identity"]["generation"]["mode"] == 3
     assert meta["identity"]["physics"]["scene"]["timestep"] == 1e-3 and len(meta["time"]) == 81
+
+
+def test_a_named_scene_is_part_of_the_identity(tmp_path):
+    """`--scene`: the default's identity is the one datasets had before named scenes (they still
+    extend); another scene is another dataset, its physics recorded; an unknown one is refused."""
+    default = data.identity(data.Generation(mode=1, impl="jax"))
+    assert "scene" not in default["generation"]
+    assert default == data.identity(data.Generation(mode=1, impl="jax", scene=DEFAULT_SCENE))
+    fast = data.identity(data.Generation(mode=1, impl="jax", scene="implicit_2ms"))
+    assert fast["generation"]["scene"] == "implicit_2ms"
+    scene = fast["physics"]["scene"]
+    assert (scene["timestep"], scene["bending_integration"], scene["substeps"]) == (0.002, "implicit", 50)
+    assert scene["finger_solref"] == [0.008, 1.0] and default["physics"]["scene"]["timestep"] == 0.001
+    out = str(tmp_path / "d")
+    data.generate(out, data.Generation(mode=1, impl="jax"), 12, envs=12, quiet=True, rollout=synthetic_rollout(1))
+    with pytest.raises(DataError, match=r"another config \(generation.scene: .*implicit_2ms"):
+        data.generate(out, data.Generation(mode=1, impl="jax", scene="implicit_2ms"), 12, quiet=True,
+                      rollout=synthetic_rollout(1))
+    with pytest.raises(DataError, match="unknown scene 'fast'"):
+        data.Generation(mode=1, impl="jax", scene="fast")
+    assert cli.main(["generate", "--mode", "1", "--episodes", "1", "--scene", "fast", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_an_implicit_2ms_episode_follows_the_explicit_one(tmp_path, native_episodes):
+    """One Mode 2 episode generated in the implicit 2 ms scene (C engine), against the same
+    stiffness's explicit 1 ms episode: half the steps, the same 81 records, the tracked nodes
+    within a few millimetres (the README's accuracy tables: both within 1 mm of a 0.25 ms
+    reference in MuJoCo Warp, 2 mm in C with the default contacts)."""
+    out = str(tmp_path / "fast")
+    data.generate(out, data.Generation(mode=2, impl="native", seed=3, scene="implicit_2ms"), 1, envs=1, quiet=True)
+    ds = data.load(out)
+    assert ds.meta["identity"]["physics"]["scene"]["substeps"] == 50
+    explicit = native_episodes(2, float(ds.stiffness[0]))["features"]
+    assert ds.features.shape == (1, 81, 75) and np.isfinite(ds.features).all()
+    gap = np.abs(ds.features[0] - explicit).max()
+    assert 1e-6 < gap < 5e-3, gap

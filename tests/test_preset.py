@@ -58,6 +58,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
         assert json.load(f) == json.loads(json.dumps(done))
     md = open(os.path.join(out, "stages.md")).read()
     assert "| **total** |" in md and "0.0192" in md and "| Mode 3 test MAE (1D CNN) |" in md
+    assert "scene explicit_1ms" in md.splitlines()[0]
     # Once finished, running it again trains nothing more and reports the same numbers.
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(active, "train", counted)
@@ -72,5 +73,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
 def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert train_cli.main(["--preset", "paper", "--episodes", "5"]) == 2
     assert capsys.readouterr().err.strip().startswith("error: --preset paper fixes")
+    assert train_cli.main(["--preset", "paper", "--scene", "fast"]) == 2
+    assert "invalid choice: 'fast'" in capsys.readouterr().err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
