@@ -4,7 +4,10 @@ linearly implicit variants, on whatever device jax runs on (meant for the GPU).
 Imports `mjx_dlo/rod.py` by path (it needs only jax), so it runs on a machine without
 mujoco or brax. One JSON line per (variant, envs): microseconds per batched call.
 
-    python benchmarks/implicit_solve.py [ENVS ...]
+    [VARIANTS=a,b] [HLO_DIR=DIR] python benchmarks/implicit_solve.py [ENVS ...]
+
+VARIANTS picks some of `VARIANTS`; HLO_DIR also saves each compiled variant's optimised HLO
+(`python benchmarks/hlo_launches.py DIR/NAME_ENVS.hlo.txt` counts its kernel launches).
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ VARIANTS = {
     "hessian_only": lambda x, v, ei: rod.banded_hessian(x, ei, REST)[1],
     "gauss_newton_only": lambda x, v, ei: rod.gauss_newton_band(x, ei, REST)[1],
     "implicit_block_thomas": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H),
+    "implicit_cyclic_reduction": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
+                                                                              solver="cyclic_reduction"),
     "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                           "gauss_newton"),
     "implicit_block_thomas_lu": _library_blocks,
@@ -77,11 +82,14 @@ def states(envs: int, key=jax.random.key(0)):
 
 
 def time_variant(name: str, envs: int, repeats: int = 50) -> dict:
-    fn = jax.jit(jax.vmap(VARIANTS[name]))
     x, v, ei = states(envs)
     t0 = time.perf_counter()
+    fn = jax.jit(jax.vmap(VARIANTS[name])).lower(x, v, ei).compile()
     jax.block_until_ready(fn(x, v, ei))
     compile_s = time.perf_counter() - t0
+    if os.environ.get("HLO_DIR"):  # the optimised HLO, for benchmarks/hlo_launches.py
+        with open(os.path.join(os.environ["HLO_DIR"], f"{name}_{envs}.hlo.txt"), "w") as f:
+            f.write(fn.as_text())
     t0 = time.perf_counter()
     for _ in range(repeats):
         out = fn(x, v, ei)
@@ -97,7 +105,8 @@ if __name__ == "__main__":
     # Agreement of the variants on one batch, before timing them.
     x, v, ei = states(8)
     ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
-    for n in ("implicit_block_thomas", "implicit_block_thomas_lu", "implicit_dense_cholesky"):
+    for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_block_thomas_lu",
+              "implicit_dense_cholesky"):
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
         print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err}), flush=True)
     for envs in sizes:

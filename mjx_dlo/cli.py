@@ -20,6 +20,7 @@ from mjx_dlo.config import DEFAULT_SCENE, E_MAX, E_MIN, MODES, PROBE, SCENE, SCE
 from mjx_dlo.errors import InputError
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo.rod import INTEGRATIONS as BENDING
+from mjx_dlo.rod import SOLVERS
 from mjx_dlo.scene import OPTIONS
 
 
@@ -154,6 +155,9 @@ def parser() -> argparse.ArgumentParser:
                             "--training runs in it")
     bench.add_argument("--bending", type=_list(_choice(BENDING)),
                        help="bending integration, e.g. explicit,implicit")
+    bench.add_argument("--bending-solver", type=_list(_choice(SOLVERS)),
+                       help="implicit bending: how its banded system is eliminated, e.g. thomas,cyclic_reduction "
+                            "(the same solution but for rounding; a different number of kernel launches)")
     bench.add_argument("--timestep", type=_list(_timestep),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
     bench.add_argument("--jacobian", type=_list(_choice(OPTIONS["jacobian"])), default=(SCENE.jacobian,),
@@ -404,8 +408,9 @@ def bench(args) -> dict:
         configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
     else:
         configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz,
-                        finger_solref=tc * 1e-3)
+                        finger_solref=tc * 1e-3, bending_solver=bs)
                    for impl in args.impl for b in args.bending or (base.bending_integration,)
+                   for bs in args.bending_solver or (base.bending_solver,)
                    for dt in args.timestep or (base.timestep * 1e3,) for j in args.jacobian
                    for tol in args.tolerance for tc in args.finger_solref or (base.finger_solref[0] * 1e3,)
                    for fz in args.factorization for n in args.envs]
@@ -424,10 +429,11 @@ def bench(args) -> dict:
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
                   base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None,
                   tolerance: float | None = None, factorization: str = FACTORIZATIONS[0],
-                  finger_solref: float | None = None) -> dict:
+                  finger_solref: float | None = None, bending_solver: str | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
-    Jacobian layout, solver tolerance and finger contacts' time constant [s]; `njmax` MuJoCo Warp's constraint rows per world and
+    Jacobian layout, solver tolerance, finger contacts' time constant [s] and implicit bending's
+    banded solver; `njmax` MuJoCo Warp's constraint rows per world and
     `factorization` its Newton factorization (both `Simulator`'s)."""
     import dataclasses
 
@@ -439,7 +445,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
 
     scene = dataclasses.replace(base, timestep=timestep, bending_integration=bending,
                                 jacobian=jacobian or base.jacobian, tolerance=tolerance or base.tolerance,
-                                finger_solref=(finger_solref or base.finger_solref[0], base.finger_solref[1]))
+                                finger_solref=(finger_solref or base.finger_solref[0], base.finger_solref[1]),
+                                bending_solver=bending_solver or base.bending_solver)
     try:
         sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax, factorization=factorization)
     except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
@@ -464,7 +471,7 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "what": "physics", "env_steps_per_s": env_steps / wall,
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
-        "envs": envs, "impl": sim.impl, "bending": bending, "timestep": timestep, "jacobian": scene.jacobian,
+        "envs": envs, "impl": sim.impl, "bending": bending, "bending_solver": scene.bending_solver, "timestep": timestep, "jacobian": scene.jacobian,
         "tolerance": scene.tolerance, "finger_solref": scene.finger_solref[0], "factorization": sim.factorization, "device": str(jax.devices()[0]),
         "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),

@@ -116,6 +116,9 @@ class Scene:
     bending_hessian: str = "exact"
     """K of the implicit step: "exact" (the Hessian of V) or "gauss_newton" (its positive
     semidefinite part, `rod.gauss_newton_band`)."""
+    bending_solver: str = "thomas"
+    """How the implicit step's banded system is eliminated (`rod.SOLVERS`: the same solution but
+    for rounding, a different number of kernel launches)."""
     bending_theta: float = 1.0
     bending_gamma: float = 0.0
     """The implicit step evaluates the elastic force at x + h (theta v_{n+1} - gamma v_n)
@@ -261,7 +264,7 @@ constant above MuJoCo's 2-step floor); its episodes' derivatives with respect to
 tools keep explicit_1ms."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
-SCENE_FIELDS_ADDED_LATER = {"solver": "newton", "jacobian": "auto"}
+SCENE_FIELDS_ADDED_LATER = {"solver": "newton", "jacobian": "auto", "bending_solver": "thomas"}
 """Scene fields added after datasets and cached references were made, with the values those
 were made at: `scene_identity` leaves them out at these values, so what exists stays valid."""
 

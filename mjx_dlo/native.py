@@ -35,7 +35,7 @@ class NativeSimulator:
         self._forces = jax.jit(
             lambda x, v, ei, other=None: rod.applied_forces(
                 x, v, ei, rest_lengths, cable.damping, masses, timestep, scene.bending_integration,
-                scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other)
+                scene.bending_hessian, scene.bending_theta, scene.bending_gamma, other, scene.bending_solver)
         )
         # The controller, outside MJX's step: XLA:CPU's classic emitters (mjx_dlo._xla).
         self._command = classic_jit(functools.partial(controller.command, self.kinematics))

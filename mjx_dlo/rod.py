@@ -198,24 +198,49 @@ def _solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(x)
 
 
-def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array) -> jax.Array:
-    """(M + scale K)^{-1} rhs (n+1, 3) by block Thomas elimination over vertex pairs
-    (25 blocks of 6 x 6, a `lax.scan` forward and back)."""
+SOLVERS = ("thomas", "cyclic_reduction")
+"""How `solve_banded` eliminates the block tridiagonal system (the same solution but for
+rounding): "thomas", block Thomas recursion, 25 steps forward and 25 back in `lax.scan`s (the
+fewest operations: the faster one on a CPU; vmapped, ~1,100 kernel launches, which took 1.4 ms
+of a 4,096-world step on one H200, README), or "cyclic_reduction", five levels each eliminating
+every other block at once and five back (~2.5x the arithmetic in ~300 launches: 1.5-2.6x slower
+on this CPU; on a GPU, where the solve is launch-bound, not yet timed)."""
+
+
+def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array,
+                 solver: str = "thomas") -> jax.Array:
+    """(M + scale K)^{-1} rhs (n+1, 3) over vertex pairs: 25 blocks of 6 x 6, eliminated as
+    `solver` (one of SOLVERS) says."""
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown banded solver {solver!r}: choose one of {', '.join(SOLVERS)}")
     n1 = rhs.shape[0]
     diag, lower = _pair_blocks(masses, scale, band)
     npairs = diag.shape[0]
     r = jnp.pad(rhs, ((0, 2 * npairs - n1), (0, 0))).reshape(npairs, 6)
     upper = jnp.concatenate([lower[1:].swapaxes(-1, -2), jnp.zeros_like(lower[:1])])  # A[p, p+1]
+    if solver == "thomas":
+        x = _block_thomas(diag, lower, upper, r)
+    else:
+        pad = (1 << (npairs - 1).bit_length()) - npairs  # decoupled identity blocks up to a power of 2
+        eye = jnp.broadcast_to(jnp.eye(6, dtype=diag.dtype), (pad, 6, 6))
+        lower, upper = (jnp.pad(a, ((0, pad), (0, 0), (0, 0))) for a in (lower, upper))
+        x = _cyclic_reduction(jnp.concatenate([diag, eye]), lower, upper, jnp.pad(r, ((0, pad), (0, 0))))[:npairs]
+    return x.reshape(2 * npairs, 3)[:n1]
+
+
+def _block_thomas(diag: jax.Array, lower: jax.Array, upper: jax.Array, r: jax.Array) -> jax.Array:
+    """x (P, k) of the block tridiagonal system of `_cyclic_reduction` by Thomas recursion."""
+    k = diag.shape[-1]
 
     def forward(carry, blocks):
         c_prev, d_prev = carry
         dp, lp, up, rp = blocks
         s = dp - lp @ c_prev
         sol = _solve_small(s, jnp.concatenate([up, (rp - lp @ d_prev)[:, None]], axis=1))
-        c, d = sol[:, :6], sol[:, 6]
+        c, d = sol[:, :k], sol[:, k]
         return (c, d), (c, d)
 
-    zero = (jnp.zeros((6, 6), rhs.dtype), jnp.zeros(6, rhs.dtype))
+    zero = (jnp.zeros((k, k), r.dtype), jnp.zeros(k, r.dtype))
     _, (c, d) = jax.lax.scan(forward, zero, (diag, lower, upper, r))
 
     def backward(x_next, cd):
@@ -223,8 +248,36 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
         x = dp - cp @ x_next
         return x, x
 
-    _, x = jax.lax.scan(backward, jnp.zeros(6, rhs.dtype), (c, d), reverse=True)
-    return x.reshape(2 * npairs, 3)[:n1]
+    _, x = jax.lax.scan(backward, jnp.zeros(k, r.dtype), (c, d), reverse=True)
+    return x
+
+
+def _cyclic_reduction(diag: jax.Array, lower: jax.Array, upper: jax.Array, r: jax.Array) -> jax.Array:
+    """x (Q, k) with lower[p] x[p-1] + diag[p] x[p] + upper[p] x[p+1] = r[p] for a block
+    tridiagonal system of Q = 2^m blocks (lower[0] = upper[Q-1] = 0) whose diagonal blocks stay
+    positive definite under elimination (as for a symmetric positive definite system). Each level
+    eliminates the even blocks, p = 2j, from the equations of the odd ones, p = 2j + 1, whose
+    neighbours they are; back substitution runs the levels in reverse."""
+
+    def shifted(a):  # a[j + 1], zero past the end: block 2j + 2 of the odd block 2j + 1
+        return jnp.concatenate([a[1:], jnp.zeros_like(a[:1])])
+
+    levels = []
+    while diag.shape[0] > 1:
+        k = diag.shape[-1]
+        sol = jax.vmap(_solve_small)(diag[0::2], jnp.concatenate([lower[0::2], upper[0::2], r[0::2, :, None]], -1))
+        el, eu, er = sol[..., :k], sol[..., k:2 * k], sol[..., 2 * k]  # D_e^-1 (L_e, U_e, r_e)
+        lo, up, ro = lower[1::2], upper[1::2], r[1::2]
+        diag = diag[1::2] - lo @ eu - up @ shifted(el)
+        r = ro - jnp.einsum("pab,pb->pa", lo, er) - jnp.einsum("pab,pb->pa", up, shifted(er))
+        lower, upper = -lo @ el, -up @ shifted(eu)
+        levels.append((el, eu, er))
+    x = _solve_small(diag[0], r[0][:, None])[:, 0][None]
+    for el, eu, er in reversed(levels):
+        before = jnp.concatenate([jnp.zeros_like(x[:1]), x[:-1]])  # odd block 2j - 1 of the even block 2j
+        even = er - jnp.einsum("pab,pb->pa", el, before) - jnp.einsum("pab,pb->pa", eu, x)
+        x = jnp.stack([even, x], axis=1).reshape(-1, x.shape[-1])
+    return x
 
 
 HESSIANS = ("exact", "gauss_newton")
@@ -233,7 +286,7 @@ HESSIANS = ("exact", "gauss_newton")
 def implicit_bending_forces(
     x: jax.Array, v: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array, damping: float,
     masses: jax.Array, timestep: float, hessian: str = "exact", theta: float = 1.0, gamma: float = 0.0,
-    other: jax.Array | None = None,
+    other: jax.Array | None = None, solver: str = "thomas",
 ) -> jax.Array:
     """The effective bending force (n+1, 3) [N] of one linearly implicit step of length
     `timestep` (module text above): f_eff = M dv / h - f_o with
@@ -243,7 +296,7 @@ def implicit_bending_forces(
     Gauss-Newton part. The step is unconditionally stable for a positive semidefinite K
     when gamma <= theta and theta + gamma >= 1/2. Its numerical damping adds about
     (theta - gamma) h to the Rayleigh coefficient beta of the slow modes: h for the default
-    theta = 1, gamma = 0, none for theta = gamma."""
+    theta = 1, gamma = 0, none for theta = gamma. `solver`: `solve_banded`'s."""
     if hessian not in HESSIANS:
         raise ValueError(f"unknown hessian {hessian!r}: choose one of {', '.join(HESSIANS)}")
     hess = banded_hessian if hessian == "exact" else gauss_newton_band
@@ -253,7 +306,8 @@ def implicit_bending_forces(
     f = -(g + damping * kv)
     if other is not None:
         f = f + other
-    dv = solve_banded(masses.astype(x.dtype), theta * h * h + h * damping, band, h * (f - (theta - gamma) * h * kv))
+    dv = solve_banded(masses.astype(x.dtype), theta * h * h + h * damping, band, h * (f - (theta - gamma) * h * kv),
+                      solver)
     f_eff = masses[:, None].astype(x.dtype) * dv / h
     return f_eff if other is None else f_eff - other
 
@@ -264,13 +318,14 @@ INTEGRATIONS = ("explicit", "implicit")
 def applied_forces(
     x: jax.Array, v: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array, damping: float,
     masses: jax.Array, timestep: float, integration: str = "implicit", hessian: str = "exact",
-    theta: float = 1.0, gamma: float = 0.0, other: jax.Array | None = None,
+    theta: float = 1.0, gamma: float = 0.0, other: jax.Array | None = None, solver: str = "thomas",
 ) -> jax.Array:
     """The bending force to write into qfrc_applied for one physics step: explicit
-    (`bending_forces`) or linearly implicit (`implicit_bending_forces`)."""
+    (`bending_forces`) or linearly implicit (`implicit_bending_forces`, whose banded solve is
+    `solver`)."""
     if integration == "explicit":
         return bending_forces(x, v, bending_stiffness, rest_lengths, damping)
     if integration == "implicit":
         return implicit_bending_forces(x, v, bending_stiffness, rest_lengths, damping, masses, timestep, hessian,
-                                       theta, gamma, other)
+                                       theta, gamma, other, solver)
     raise ValueError(f"unknown bending integration {integration!r}: choose one of {', '.join(INTEGRATIONS)}")

@@ -127,7 +127,7 @@ class Simulator:
             self.vertices(data), self.vertex_velocities(data), stiffness * self.cable.second_moment,
             self.rest_lengths, self.cable.damping, self.vertex_masses, self.mj_model.opt.timestep,
             self.scene.bending_integration, self.scene.bending_hessian, self.scene.bending_theta,
-            self.scene.bending_gamma, other,
+            self.scene.bending_gamma, other, self.scene.bending_solver,
         )
 
     def physics_step(self, data: mjx.Data, stiffness: jax.Array) -> mjx.Data:

@@ -76,6 +76,7 @@ def test_unknown_command_and_bad_bench_args():
     assert cli.main(["bench", "--tolerance", "1e-6,0"]) == 2
     assert cli.main(["bench", "--finger-solref", "8,-2"]) == 2
     assert cli.main(["bench", "--scene", "fast"]) == 2
+    assert cli.main(["bench", "--bending-solver", "thomas,gauss"]) == 2
     assert cli.main(["bench", "--factorization", "dense,sparse"]) == 2
     assert cli.main(["bench", "--impl", "gpu"]) == 2
     assert cli.main(["bench", "--out", "/nonexistent/dir/bench.jsonl", "--envs", "1"]) == 2

@@ -22,7 +22,7 @@ BETA = CABLE.damping
 banded_hessian = jax.jit(rod.banded_hessian)
 gauss_newton_band = jax.jit(rod.gauss_newton_band)
 dense_hessian = jax.jit(jax.hessian(rod.bending_energy))
-solve_banded = jax.jit(rod.solve_banded)
+solve_banded = jax.jit(rod.solve_banded, static_argnums=4)
 implicit_forces = jax.jit(rod.implicit_bending_forces, static_argnames=("hessian",))
 
 
@@ -70,16 +70,20 @@ def test_banded_hessian_is_the_dense_hessian(x64, seed):
     assert float(jnp.abs(rod.band_matvec(band, v) - (dense @ v.reshape(-1)).reshape(-1, 3)).max()) < 1e-10 * scale
 
 
+@pytest.mark.parametrize("solver", rod.SOLVERS)
 @pytest.mark.parametrize("h", [1e-3, 4e-3])
-def test_block_solve_is_the_dense_solve(x64, h):
+def test_block_solve_is_the_dense_solve(x64, h, solver):
     x = bent_rod(jax.random.key(3), dtype=jnp.float64)
     _, band = banded_hessian(x, 1e6 * CABLE.second_moment, REST)
     scale = h * h + h * BETA
     rhs = jax.random.normal(jax.random.key(4), x.shape, jnp.float64)
     dense = jnp.diag(jnp.repeat(MASSES, 3)) + scale * rod.band_to_dense(band)
     expected = jnp.linalg.solve(dense, rhs.reshape(-1)).reshape(-1, 3)
-    got = solve_banded(MASSES, scale, band, rhs)
+    got = solve_banded(MASSES, scale, band, rhs, solver)
     assert float(jnp.abs(got - expected).max()) < 1e-10 * float(jnp.abs(expected).max())
+    if solver == rod.SOLVERS[0]:
+        with pytest.raises(ValueError, match="unknown banded solver"):
+            rod.solve_banded(MASSES, scale, band, rhs, "gauss")
 
 
 def test_implicit_force_tends_to_the_explicit_force(x64):
@@ -188,3 +192,17 @@ def test_default_step_is_within_1_mm_of_the_reference():
     assert not row["diverged"]
     assert row["max_mm"] < 1.0, row
     assert row["slip_mm"] < 5.0, row
+
+
+def test_the_solvers_give_the_same_float32_forces():
+    """`Scene.bending_solver`: in the engines' float32, cyclic reduction and Thomas recursion give
+    the implicit bending force to rounding (against its size), also with the lagged other forces."""
+    x = bent_rod(jax.random.key(7), dtype=jnp.float32)
+    v = 0.1 * jax.random.normal(jax.random.key(8), x.shape, jnp.float32)
+    other = 1e-3 * jax.random.normal(jax.random.key(9), x.shape, jnp.float32)
+    forces = {s: jax.jit(lambda x, v, o, s=s: rod.implicit_bending_forces(
+        x, v, 1e6 * CABLE.second_moment, REST, BETA, MASSES, 2e-3, other=o, solver=s))(x, v, other)
+        for s in rod.SOLVERS}
+    a, b = (np.asarray(f) for f in forces.values())
+    assert np.isfinite(a).all() and np.abs(a).max() > 0
+    assert np.abs(a - b).max() < 1e-5 * np.abs(a).max()
