@@ -127,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         elif not args.out:
             raise UsageError("--out RUN is required")
         elif args.task == "modes":
+            if args.scene != DEFAULT_SCENE:
+                raise UsageError("--task modes trains on --data, whose episodes carry their scene: drop --scene")
             if not args.data:
                 raise UsageError("--task modes needs --data DIR (a dataset of `python -m mjx_dlo generate`)")
             from mjx_dlo.supervised import train_run

@@ -75,5 +75,7 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert capsys.readouterr().err.strip().startswith("error: --preset paper fixes")
     assert train_cli.main(["--preset", "paper", "--scene", "fast"]) == 2
     assert "invalid choice: 'fast'" in capsys.readouterr().err
+    assert train_cli.main(["--task", "modes", "--scene", "implicit_2ms", "--data", "d", "--out", "r"]) == 2
+    assert "drop --scene" in capsys.readouterr().err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
