@@ -45,6 +45,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mjx_dlo.cli import UsageError, _Parser, _positive  # noqa: E402
+from mjx_dlo.config import DEFAULT_SCENE, SCENES  # noqa: E402
 from mjx_dlo.errors import InputError  # noqa: E402
 
 
@@ -105,6 +106,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"which parts the parts stage times (default all: {','.join(PARTS)}; without the rollout "
                         "the others read zero episodes of its shapes)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
+                   help="the physics of the episodes (config.SCENES)")
     return p
 
 
@@ -200,7 +203,7 @@ def run(args, env_for=None) -> dict:
     from mjx_dlo import active, profiling
 
     devices = jax.devices()
-    env_for = env_for or (lambda n: active.make_env(args.impl, n))
+    env_for = env_for or (lambda n: active.make_env(args.impl, n, args.scene))
 
     ndev = len(devices)
     for what, value in (("--envs", args.envs), *(("--memory-envs", n) for n in batches),
@@ -216,7 +219,7 @@ def run(args, env_for=None) -> dict:
 
     def config(envs: int) -> active.ActiveConfig:
         return active.ActiveConfig(envs=envs, episodes=envs, seed=args.seed, episodes_per_update=per_update,
-                                   minibatch=minibatch, buffer=max(args.buffer, envs))
+                                   minibatch=minibatch, buffer=max(args.buffer, envs), scene=args.scene)
 
     for n in {args.envs, *batches}:  # every batch checked before anything is compiled
         if config(n).buffer % ndev:
