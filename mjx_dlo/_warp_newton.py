@@ -392,14 +392,15 @@ def _fill_kernel(split: ArrowBand):
         n = ctx_h_out.shape[1]
         tail = n - nb  # the arrow's dofs and the padding
         width = b + 1 + tail  # a band row's entries: the diagonal, the band, the tail's columns
+        on_pattern = wp.static(mapped) and nv == planned
         # The idle threads leave on arithmetic alone, before the memory read below.
-        if wp.static(mapped) and nv == planned and elementid >= nb * width + tail * (tail + 1) // 2:
+        if on_pattern and elementid >= nb * width + tail * (tail + 1) // 2:
             return
         if ctx_done_in[worldid]:
             return
         i = int(0)
         j = int(0)
-        if wp.static(mapped) and nv == planned:
+        if on_pattern:
             if elementid < nb * width:
                 i = elementid // width
                 r = elementid - i * width

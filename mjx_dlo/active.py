@@ -48,7 +48,7 @@ from models.trajectory import TrajectoryEstimator
 from mjx_dlo import data as datasets
 from mjx_dlo import ppo, replay, rewards
 from mjx_dlo._xla import classic_jit
-from mjx_dlo.config import DEFAULT_SCENE, SCENES
+from mjx_dlo.config import DEFAULT_SCENE, SCENES, named_scene
 from mjx_dlo.supervised import _read_json, _write_json
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.progress import Progress
@@ -148,8 +148,7 @@ class ActiveConfig:
                              f"({self.episodes_per_update}); pick a multiple or pass --episodes-per-update")
         if self.buffer < self.envs:
             raise InputError(f"the replay buffer ({self.buffer}) must hold at least one iteration ({self.envs})")
-        if self.scene not in SCENES:
-            raise InputError(f"unknown scene {self.scene!r}: choose one of {', '.join(SCENES)}")
+        named_scene(self.scene, InputError)
 
     @property
     def iterations(self) -> int:

@@ -410,7 +410,9 @@ def bench(args) -> dict:
         configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz,
                         finger_solref=tc * 1e-3, bending_solver=bs)
                    for impl in args.impl for b in args.bending or (base.bending_integration,)
-                   for bs in args.bending_solver or (base.bending_solver,)
+                   # the banded solver is implicit bending's: explicit runs once
+                   for bs in ((args.bending_solver or (base.bending_solver,)) if b == "implicit"
+                              else (base.bending_solver,))
                    for dt in args.timestep or (base.timestep * 1e3,) for j in args.jacobian
                    for tol in args.tolerance for tc in args.finger_solref or (base.finger_solref[0] * 1e3,)
                    for fz in args.factorization for n in args.envs]
@@ -471,8 +473,9 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "what": "physics", "env_steps_per_s": env_steps / wall,
         "episodes_per_s": env_steps / wall / (PROBE.duration / timestep),
         "simulated_s_per_wall_s": env_steps * timestep / wall,
-        "envs": envs, "impl": sim.impl, "bending": bending, "bending_solver": scene.bending_solver, "timestep": timestep, "jacobian": scene.jacobian,
-        "tolerance": scene.tolerance, "finger_solref": scene.finger_solref[0], "factorization": sim.factorization, "device": str(jax.devices()[0]),
+        "envs": envs, "impl": sim.impl, "bending": bending, "bending_solver": scene.bending_solver,
+        "timestep": timestep, "jacobian": scene.jacobian, "tolerance": scene.tolerance,
+        "finger_solref": scene.finger_solref[0], "factorization": sim.factorization, "device": str(jax.devices()[0]),
         "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
         **({"njmax": njmax} if njmax else {}),

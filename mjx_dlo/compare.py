@@ -19,7 +19,7 @@ import numpy as np
 
 from mjx_dlo import data as datasets
 from mjx_dlo import probes, supervised
-from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
+from mjx_dlo.config import DEFAULT_SCENE, MODES, named_scene
 from mjx_dlo.errors import DataError, RunError
 from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_name
 
@@ -31,8 +31,7 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs), their
     episodes run in `scene` (one of `config.SCENES`)."""
     impl = datasets.resolve_generation_impl(impl)
-    if scene not in SCENES:
-        raise DataError(f"unknown scene {scene!r}: choose one of {', '.join(SCENES)}")
+    named_scene(scene, DataError)
     by_key = {m if isinstance(m, int) else probes.mode(m).label: m for m in modes}
     if len(by_key) != len(modes):
         raise DataError("each mode may appear once (and one designed probe at most)")

@@ -264,6 +264,13 @@ constant above MuJoCo's 2-step floor); its episodes' derivatives with respect to
 tools keep explicit_1ms."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
+
+
+def named_scene(name: str, error: type[Exception] = ValueError) -> Scene:
+    """SCENES[name]; an unknown name raises `error`, naming the choices."""
+    if name not in SCENES:
+        raise error(f"unknown scene {name!r}: choose one of {', '.join(SCENES)}")
+    return SCENES[name]
 SCENE_FIELDS_ADDED_LATER = {"solver": "newton", "jacobian": "auto", "bending_solver": "thomas"}
 """Scene fields added after datasets and cached references were made, with the values those
 were made at: `scene_identity` leaves them out at these values, so what exists stays valid."""

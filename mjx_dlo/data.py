@@ -33,7 +33,8 @@ import numpy as np
 
 from mjx_dlo import __version__, metrics, probes
 from mjx_dlo.config import (ACTION_DIM, CABLE, DEFAULT_SCENE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
-                            SCENES, STATE_DIM, Scene, phi_from_stiffness, scene_identity, stiffness_from_phi)
+                            SCENES, STATE_DIM, Scene, named_scene, phi_from_stiffness, scene_identity,
+                            stiffness_from_phi)
 from mjx_dlo.errors import DataError, InputError
 from mjx_dlo.progress import Progress
 
@@ -85,8 +86,7 @@ class Generation:
             raise DataError(f"mode {self.mode} takes no design")
         if self.impl not in ("native", "jax", "warp"):
             raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
-        if self.scene not in SCENES:
-            raise DataError(f"unknown scene {self.scene!r}: choose one of {', '.join(SCENES)}")
+        named_scene(self.scene, DataError)
 
     @property
     def probe_mode(self) -> probes.Mode:

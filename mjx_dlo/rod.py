@@ -203,7 +203,7 @@ SOLVERS = ("thomas", "cyclic_reduction")
 rounding): "thomas", block Thomas recursion, 25 steps forward and 25 back in `lax.scan`s (the
 fewest operations: the faster one on a CPU; vmapped, ~1,100 kernel launches, which took 1.4 ms
 of a 4,096-world step on one H200, README), or "cyclic_reduction", five levels each eliminating
-every other block at once and five back (~2.5x the arithmetic in ~300 launches: 1.5-2.6x slower
+every other block at once and five back (~2.5x the arithmetic in ~300 launches: 1.3-2.1x slower
 on this CPU; on a GPU, where the solve is launch-bound, not yet timed)."""
 
 
