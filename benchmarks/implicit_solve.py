@@ -63,6 +63,7 @@ VARIANTS = {
     "implicit_block_thomas": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H),
     "implicit_cyclic_reduction": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                               solver="cyclic_reduction"),
+    "implicit_warp": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H, solver="warp"),
     "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                           "gauss_newton"),
     "implicit_block_thomas_lu": _library_blocks,
@@ -105,8 +106,10 @@ if __name__ == "__main__":
     # Agreement of the variants on one batch, before timing them.
     x, v, ei = states(8)
     ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
-    for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_block_thomas_lu",
+    for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_warp", "implicit_block_thomas_lu",
               "implicit_dense_cholesky"):
+        if n == "implicit_warp" and n not in names:  # the one variant that needs Warp (and mjx_dlo on the path)
+            continue
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
         print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err}), flush=True)
     for envs in sizes:

@@ -10,14 +10,17 @@ nine tiled over --envs worlds, each with that instant's bending forces and contr
 each variant (`VARIANTS`: the scene's settings, then one change each) and each time, MuJoCo
 Warp's step is captured in a CUDA graph as MuJoCo Warp's own `testspeed` does and launched K
 times (ms per step, env-steps/s), then K more launches under its EventTracer (ms per function,
-nested as MuJoCo Warp's `event_scope`s are: collision, constraint, solver, ...). Beside it the
+nested as MuJoCo Warp's `event_scope`s are: collision, constraint, solver, ...), then a few
+steps (`KERNEL_STEPS` at most) uncaptured under Warp's CUDA activity timing (GPU ms and launches
+per kernel: the uncaptured launches', whose sum need not match the graph's step). Beside it the
 JAX side of a step: the rod's bending forces (`mjx_dlo.rod`, jitted and vmapped) at the same
 batch, and with --mjx MJX's whole `Simulator.physics_step` (bending + MuJoCo Warp through
 JAX's FFI) from the same states, so that the share of each is measured, not guessed.
 
 `--device cpu` runs the same on Warp's CPU device, each step called directly and each function
-timed by the host clock: where the work is (kernels there run one after another over the
-worlds), not what a GPU step costs, and without the JAX side's MJX step.
+and kernel timed by the host clock (a launch returns when its kernel is done): where the work
+is (kernels there run one after another over the worlds), not what a GPU step costs, and
+without the JAX side's MJX step.
 
 Writes OUT/profile.jsonl (one row per variant and time, the trace included) and OUT/profile.md.
 Needs warp-lang (MJX's `[warp]` extra) and, but for --device cpu, a CUDA GPU; a setting name is
@@ -30,6 +33,7 @@ import argparse
 import functools
 import json
 import os
+import re
 import sys
 import time
 
@@ -44,6 +48,13 @@ from mjx_dlo.errors import InputError  # noqa: E402
 
 AT = (1.0, 2.0, 4.0, 7.0)
 """Probe times [s] whose states are timed: descent, pads closing, drag, holding still."""
+
+KERNEL_STEPS = 10
+"""Uncaptured steps (at most; --steps if fewer) whose kernels are timed one by one on CUDA."""
+
+KERNELS_SHOWN = 25
+"""Kernels in profile.md's table (the heaviest by their mean over the probe times); all are in
+profile.jsonl."""
 
 
 VARIANTS = {  # the most telling first: a call that runs out of time still has them
@@ -136,11 +147,13 @@ class _LaunchCounter:
     """Counts the kernel launches MuJoCo Warp issues while it is active (`wp.launch` and
     `wp.launch_tiled`, patched on the warp module): on a GPU each one is a node of the step's
     graph, with a fixed cost however little it does. With `timed` (Warp's CPU device, where a
-    launch returns when its kernel is done) it also sums the host time per kernel."""
+    launch returns when its kernel is done) it also sums the host time and counts the launches
+    per kernel (by its `key`)."""
 
     def __init__(self, wp, timed: bool = False):
         self._wp, self.count, self._timed = wp, 0, timed
         self.seconds: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
 
     def __enter__(self):
         self._saved = {name: getattr(self._wp, name) for name in ("launch", "launch_tiled")}
@@ -159,6 +172,7 @@ class _LaunchCounter:
             finally:
                 name = getattr(kernel, "key", str(kernel))
                 self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+                self.counts[name] = self.counts.get(name, 0) + 1
         return launch
 
     def __exit__(self, *exc):
@@ -190,10 +204,58 @@ class _HostEvents:
         return (end.t - beg.t) * 1e3
 
 
+def _kernel_key(name: str) -> str:
+    """A kernel's name as `wp.timing_end` gives it ("forward kernel <key>_<hash>", from the CUDA
+    function's mangled name) as its `key`, the name the CPU path records."""
+    for prefix in ("forward kernel ", "backward kernel "):
+        name = name.removeprefix(prefix)
+    return re.sub(r"_[0-9a-f]{8}$", "", name.removesuffix("_cuda_kernel_forward"))
+
+
+def _by_kernel(ms: dict[str, float], launches: dict[str, int], steps: int) -> dict:
+    """Totals over `steps` steps as the row's per-step `kernels_ms` (the heaviest first) and
+    `kernel_launch_counts`, in the same order."""
+    order = sorted(ms, key=lambda k: -ms[k])
+    return {"kernels_ms": {k: ms[k] / steps for k in order},
+            "kernel_launch_counts": {k: launches.get(k, 0) / steps for k in order}}
+
+
+def gpu_kernels(wp, load, step, steps: int) -> dict:
+    """GPU ms and launches per step by kernel over `steps` uncaptured calls of `step` (after
+    `load`), by Warp's CUDA activity timing (`wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)`:
+    a CUDA event pair around each kernel launch, read at `wp.timing_end`). Uncaptured, the
+    solver's loop runs from the host (a condition read back per iteration), so the kernels' sum
+    is not the graph's step time: it leaves out the launch gaps, memsets and copies. Any failure
+    is the row's `kernels_error`, not the row's end."""
+    try:
+        load()
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+        try:
+            for _ in range(steps):
+                step()
+        finally:
+            results = wp.timing_end()  # also pops the timing state after a failed step
+        ms: dict[str, float] = {}
+        launches: dict[str, int] = {}
+        for r in results:
+            if r.filter != wp.TIMING_KERNEL:
+                continue
+            k = _kernel_key(r.name)
+            ms[k] = ms.get(k, 0.0) + float(r.elapsed)
+            launches[k] = launches.get(k, 0) + 1
+        if not ms:
+            return {"kernels_error": f"no kernel launches timed over {steps} uncaptured steps"}
+        return {**_by_kernel(ms, launches, steps), "kernel_steps": steps}
+    except Exception as e:  # noqa: BLE001 - the rest of the row stands without it
+        return {"kernels_error": f"{type(e).__name__}: {e}".strip()}
+
+
 def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
     """MuJoCo Warp's step from `state` (tiled): ms per step and per function. On a CUDA
     device the step is graph-captured and timed by CUDA events, as MuJoCo Warp's testspeed
-    does; on Warp's CPU device it is called directly and timed by the host clock."""
+    does; on Warp's CPU device it is called directly and timed by the host clock. Per kernel
+    (`kernels_ms`, `kernel_launch_counts`, the heaviest first): on CUDA the GPU time of a few
+    uncaptured steps (`gpu_kernels`), on the CPU the host time of the timed steps."""
     import mujoco
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
@@ -264,6 +326,10 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
     # ms per step by function: the mean on CUDA, the median on the host (as step_ms)
     per_step = {k: float(np.sum(v)) / steps if cuda else float(np.median(v)) * len(v) / steps
                 for k, v in times.items()}
+    if cuda:  # each kernel's GPU time, from uncaptured steps (their own launches, not the graph's)
+        kernels = gpu_kernels(wp, load, lambda: mjw.step(m, d), min(steps, KERNEL_STEPS))
+    else:  # host ms per step by kernel (the mean over the timed steps)
+        kernels = _by_kernel({k: v * 1e3 for k, v in launches.seconds.items()}, launches.counts, steps)
     return {
         "step_ms": step_ms, "env_steps_per_s": envs / step_ms * 1e3,
         "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
@@ -272,9 +338,7 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
         # the share of worlds that stopped at the limit: the batch's loop runs as long as its slowest
         "solver_at_limit": float(np.mean(niter >= mjm.opt.iterations)),
         "kernel_launches": launches.count if cuda else launches.count / steps,
-        # CPU only: host ms per step by kernel (the mean over the timed steps), the heaviest first
-        **({} if cuda else {"kernels_ms": dict(sorted(((k, v / steps * 1e3) for k, v in launches.seconds.items()),
-                                                      key=lambda kv: -kv[1]))}),
+        **kernels,
         "trace_ms": per_step,
     }
 
@@ -364,16 +428,7 @@ def _setting_table(rows: list[dict], setting: str) -> str:
             if k.count("/") > 3:  # deeper ones are in profile.jsonl
                 continue
             lines.append(f"| {k} | " + " | ".join(f"{r['trace_ms'].get(k, 0):.3f}" for r in base) + " |")
-        timed = [r for r in base if r.get("kernels_ms")]
-        if timed:
-            top = list(dict.fromkeys(k for r in timed for k in list(r["kernels_ms"])[:6]))
-            lines += ["", "Heaviest kernels, the scene's settings (host ms per step on Warp's CPU device, "
-                      "where a launch returns when its kernel is done):", "",
-                      "| kernel | " + " | ".join(f"t = {r['t']} s" for r in timed) + " |",
-                      "|---|" + "---|" * len(timed)]
-            for k in top:
-                lines.append(f"| {k} | " + " | ".join(f"{r['kernels_ms'].get(k, 0):.2f}" for r in timed) + " |")
-            lines.append("| all kernels | " + " | ".join(f"{sum(r['kernels_ms'].values()):.2f}" for r in timed) + " |")
+        lines += _kernel_table(base)
         jax_rows = [r for r in base if "bending_ms" in r]
         if jax_rows:
             lines += ["", "| t [s] | MuJoCo Warp step [ms] | bending forces, JAX [ms] | MJX physics_step [ms] |",
@@ -382,6 +437,37 @@ def _setting_table(rows: list[dict], setting: str) -> str:
                 lines.append(f"| {r['t']} | {r['step_ms']:.3f} | {r['bending_ms']:.3f} | "
                              f"{r.get('mjx_step_ms', float('nan')):.3f} |")
     return "\n".join(lines) + "\n"
+
+
+def _kernel_table(base: list[dict]) -> list[str]:
+    """profile.md's lines for the scene rows' `kernels_ms`: the `KERNELS_SHOWN` heaviest kernels
+    by their mean over the probe times (a time without the kernel counts 0), and their sum."""
+    timed = [r for r in base if r.get("kernels_ms")]
+    lines = []
+    if timed:
+        mean = {}
+        for r in timed:
+            for k, v in r["kernels_ms"].items():
+                mean[k] = mean.get(k, 0.0) + v / len(timed)
+        top = sorted(mean, key=lambda k: -mean[k])[:KERNELS_SHOWN]
+        gpu = [r for r in timed if "kernel_steps" in r]  # CUDA's: timed by CUDA events
+        how = ("GPU time of uncaptured launches (each kernel between CUDA events, over "
+               f"{gpu[0]['kernel_steps']} steps called directly, not through the step's graph: "
+               "their sum leaves out the launch gaps, memsets and copies, so it can differ from "
+               "the graph's step time)" if gpu else
+               "host time on Warp's CPU device, where a launch returns when its kernel is done")
+        lines += ["", f"MuJoCo Warp's kernels (the scene's settings, ms per step, top {KERNELS_SHOWN}; "
+                  f"{how}; all of them, and launches per step, in profile.jsonl):", "",
+                  "| kernel | " + " | ".join(f"t = {r['t']} s" for r in timed) + " |",
+                  "|---|" + "---|" * len(timed)]
+        for k in top:
+            lines.append(f"| {k} | " + " | ".join(f"{r['kernels_ms'].get(k, 0):.3f}" for r in timed) + " |")
+        lines.append("| sum of all kernels | "
+                     + " | ".join(f"{sum(r['kernels_ms'].values()):.3f}" for r in timed) + " |")
+    for r in base:
+        if r.get("kernels_error"):
+            lines += ["", f"Kernel timing failed at t = {r['t']} s: {r['kernels_error']}"]
+    return lines
 
 
 def main(argv=None) -> int:
@@ -462,7 +548,8 @@ def profile(out: str, settings: list[str], envs: int, steps: int, at: tuple[floa
                     row["bending_ms"] = bending_step(sim, states[t], envs, steps)
                     if mjx:
                         row["mjx_step_ms"] = mjx_step(sim, states[t], envs, steps)
-                print(json.dumps({k: v for k, v in row.items() if k != "trace_ms"}), flush=True)
+                print(json.dumps({k: v for k, v in row.items()
+                                  if k not in ("trace_ms", "kernels_ms", "kernel_launch_counts")}), flush=True)
                 rows.append(row)
                 with open(os.path.join(out, "profile.jsonl"), "a") as f:
                     f.write(json.dumps(row) + "\n")

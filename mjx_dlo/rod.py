@@ -198,13 +198,15 @@ def _solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(x)
 
 
-SOLVERS = ("thomas", "cyclic_reduction")
+SOLVERS = ("thomas", "cyclic_reduction", "warp")
 """How `solve_banded` eliminates the block tridiagonal system (the same solution but for
 rounding): "thomas", block Thomas recursion, 25 steps forward and 25 back in `lax.scan`s (the
 fewest operations: the faster one on a CPU; vmapped, ~1,100 kernel launches, which took 1.4 ms
-of a 4,096-world step on one H200, README), or "cyclic_reduction", five levels each eliminating
+of a 4,096-world step on one H200, README); "cyclic_reduction", five levels each eliminating
 every other block at once and five back (~2.5x the arithmetic in ~300 launches: 1.3-2.1x slower
-on this CPU; on a GPU, where the solve is launch-bound, not yet timed)."""
+on this CPU); "warp", the same Thomas recursion in one Warp kernel for all worlds
+(`mjx_dlo._warp_rod`, float32 only, one launch per physics step however the solve is vmapped;
+differentiable through `jax.lax.custom_linear_solve`)."""
 
 
 def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array,
@@ -213,6 +215,8 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
     `solver` (one of SOLVERS) says."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown banded solver {solver!r}: choose one of {', '.join(SOLVERS)}")
+    if solver == "warp":
+        return _solve_banded_warp(masses, scale, band, rhs)
     n1 = rhs.shape[0]
     diag, lower = _pair_blocks(masses, scale, band)
     npairs = diag.shape[0]
@@ -226,6 +230,26 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
         lower, upper = (jnp.pad(a, ((0, pad), (0, 0), (0, 0))) for a in (lower, upper))
         x = _cyclic_reduction(jnp.concatenate([diag, eye]), lower, upper, jnp.pad(r, ((0, pad), (0, 0))))[:npairs]
     return x.reshape(2 * npairs, 3)[:n1]
+
+
+def _solve_banded_warp(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array) -> jax.Array:
+    """`solve_banded`'s "warp": the Warp kernel's Thomas recursion inside a
+    `custom_linear_solve`, so that JAX differentiates M + scale K through its product with a
+    vector (symmetric: the transposed solve is the solve) and never the kernel."""
+    from mjx_dlo import _warp_rod
+
+    n1 = rhs.shape[0]
+
+    def matvec(v):
+        return masses[:, None] * v + scale * band_matvec(band, v)
+
+    def solve(_, b):
+        diag, lower = _pair_blocks(masses, scale, band)
+        npairs = diag.shape[0]
+        r = jnp.pad(b, ((0, 2 * npairs - n1), (0, 0))).reshape(npairs, 6)
+        return _warp_rod.thomas(diag, lower, r).reshape(2 * npairs, 3)[:n1]
+
+    return jax.lax.custom_linear_solve(matvec, rhs, solve, symmetric=True)
 
 
 def _block_thomas(diag: jax.Array, lower: jax.Array, upper: jax.Array, r: jax.Array) -> jax.Array:

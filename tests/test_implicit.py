@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_dlo import rod
+from mjx_dlo import _warp_rod, rod
 from mjx_dlo.config import CABLE
 
 N = CABLE.segments
@@ -70,7 +70,7 @@ def test_banded_hessian_is_the_dense_hessian(x64, seed):
     assert float(jnp.abs(rod.band_matvec(band, v) - (dense @ v.reshape(-1)).reshape(-1, 3)).max()) < 1e-10 * scale
 
 
-@pytest.mark.parametrize("solver", rod.SOLVERS)
+@pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if s != "warp"])  # warp: float32 only, below
 @pytest.mark.parametrize("h", [1e-3, 4e-3])
 def test_block_solve_is_the_dense_solve(x64, h, solver):
     x = bent_rod(jax.random.key(3), dtype=jnp.float64)
@@ -195,14 +195,48 @@ def test_default_step_is_within_1_mm_of_the_reference():
 
 
 def test_the_solvers_give_the_same_float32_forces():
-    """`Scene.bending_solver`: in the engines' float32, cyclic reduction and Thomas recursion give
-    the implicit bending force to rounding (against its size), also with the lagged other forces."""
+    """`Scene.bending_solver`: in the engines' float32, cyclic reduction, Thomas recursion in JAX
+    and in the Warp kernel give the implicit bending force to rounding (against its size), also
+    with the lagged other forces."""
     x = bent_rod(jax.random.key(7), dtype=jnp.float32)
     v = 0.1 * jax.random.normal(jax.random.key(8), x.shape, jnp.float32)
     other = 1e-3 * jax.random.normal(jax.random.key(9), x.shape, jnp.float32)
-    forces = {s: jax.jit(lambda x, v, o, s=s: rod.implicit_bending_forces(
-        x, v, 1e6 * CABLE.second_moment, REST, BETA, MASSES, 2e-3, other=o, solver=s))(x, v, other)
+    forces = {s: np.asarray(jax.jit(lambda x, v, o, s=s: rod.implicit_bending_forces(
+        x, v, 1e6 * CABLE.second_moment, REST, BETA, MASSES, 2e-3, other=o, solver=s))(x, v, other))
         for s in rod.SOLVERS}
-    a, b = (np.asarray(f) for f in forces.values())
+    a = forces["thomas"]
     assert np.isfinite(a).all() and np.abs(a).max() > 0
-    assert np.abs(a - b).max() < 1e-5 * np.abs(a).max()
+    for s, b in forces.items():
+        assert np.abs(a - b).max() < 1e-5 * np.abs(a).max(), s
+
+
+def test_the_warp_solve_under_nested_vmap_and_grad():
+    """The Warp kernel's solve is one launch over all worlds however it is vmapped (the batch
+    rule folds each vmap into the worlds): nested vmaps of differently stiff rods give each
+    world its own Thomas solution; its derivative (`custom_linear_solve`) is the JAX solve's."""
+    stiffness = jnp.asarray([[1e4, 1e5, 1e6], [3e4, 3e5, 3e6]], jnp.float32) * CABLE.second_moment
+    x = bent_rod(jax.random.key(10), dtype=jnp.float32)
+    v = 0.1 * jax.random.normal(jax.random.key(11), x.shape, jnp.float32)
+
+    def force(ei, solver):
+        return rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, 2e-3, solver=solver)
+
+    batched = {s: np.asarray(jax.jit(jax.vmap(jax.vmap(lambda e, s=s: force(e, s))))(stiffness))
+               for s in ("thomas", "warp")}
+    assert batched["warp"].shape == (2, 3) + x.shape
+    worst = np.abs(batched["warp"] - batched["thomas"]).max(axis=(-1, -2))
+    assert (worst < 1e-5 * np.abs(batched["thomas"]).max(axis=(-1, -2))).all(), worst
+    assert not np.allclose(batched["warp"][0, 0], batched["warp"][1, 2])  # each world its own rod
+
+    def energy(ei, solver):  # a scalar of the force, differentiated with respect to E I
+        return jnp.sum(force(ei, solver) ** 2)
+
+    grads = [float(jax.grad(energy)(stiffness[0, 1], s)) for s in ("thomas", "warp")]
+    assert grads[0] != 0 and abs(grads[1] - grads[0]) < 1e-3 * abs(grads[0]), grads
+
+
+
+def test_the_warp_solve_refuses_float64(x64):
+    with pytest.raises(TypeError, match="float32 only"):
+        _warp_rod.thomas(jnp.eye(6, dtype=jnp.float64)[None], jnp.zeros((1, 6, 6), jnp.float64),
+                         jnp.zeros((1, 6), jnp.float64))

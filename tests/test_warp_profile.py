@@ -33,9 +33,98 @@ def test_table_splits_each_setting_and_keeps_the_tree_three_levels_deep():
     assert "nxn_broadphase" not in md  # four levels down: in profile.jsonl only
     assert "| 1.0 | 8.000 | 0.400 | 9.100 |" in md
     assert wp._num(512000.0) == "512,000" and wp._num(0.268) == "0.268"
-    assert "Heaviest kernels" not in md  # GPU rows carry no host times
+    assert "MuJoCo Warp's kernels" not in md  # rows without kernel times: no table
     cpu = wp.table([_row("explicit_1ms", "scene", 1.0, kernels_ms={"cholesky": 14.1, "init_h": 7.2})])
-    assert "| cholesky | 14.10 |" in cpu and "| all kernels | 21.30 |" in cpu
+    assert "| cholesky | 14.100 |" in cpu and "| sum of all kernels | 21.300 |" in cpu
+    assert "host time on Warp's CPU device" in cpu
+
+
+def test_kernel_table_shows_the_25_heaviest_by_their_mean_over_the_times():
+    wp = _module()
+    # 30 kernels; k29 is the heaviest at t = 1 but absent at t = 4, so its mean is half that
+    ms1 = {f"k{i:02d}": 0.01 * (i + 1) for i in range(29)} | {"k29": 0.57}
+    ms4 = {f"k{i:02d}": 0.01 * (i + 1) for i in range(29)}
+    gpu = dict(kernel_steps=10, kernel_launch_counts={})
+    rows = [_row("explicit_1ms", "scene", 1.0, kernels_ms=ms1, **gpu),
+            _row("explicit_1ms", "scene", 4.0, kernels_ms=ms4, **gpu),
+            _row("explicit_1ms", "solver_cg", 1.0, kernels_ms={"cg_only": 9.0}, **gpu)]
+    md = wp.table(rows)
+    head = "MuJoCo Warp's kernels (the scene's settings, ms per step, top 25; GPU time of uncaptured launches"
+    assert md.count(head) == 1 and "over 10 steps" in md
+    body = md[md.index(head):].splitlines()
+    assert body[2:4] == ["| kernel | t = 1.0 s | t = 4.0 s |", "|---|---|---|"]
+    kernels = [line.split(" | ")[0].removeprefix("| ") for line in body[4:30]]
+    # by the mean: k28 (0.29), k29 (0.285), k27 (0.28), ...: k29 second, the lightest five left out
+    assert kernels[:3] == ["k28", "k29", "k27"] and len(kernels) == 26 and kernels[-1] == "sum of all kernels"
+    assert {"k00", "k01", "k02", "k03", "k04"}.isdisjoint(kernels) and "k05" in kernels
+    assert "| k29 | 0.570 | 0.000 |" in md and "| k28 | 0.290 | 0.290 |" in md
+    assert f"| sum of all kernels | {sum(ms1.values()):.3f} | {sum(ms4.values()):.3f} |" in md
+    assert "cg_only" not in md  # the scene's settings only
+
+
+def test_kernel_table_says_where_timing_failed_and_keeps_the_rest():
+    wp = _module()
+    rows = [_row("explicit_1ms", "scene", 1.0, kernels_ms={"a": 1.0}, kernel_steps=10),
+            _row("explicit_1ms", "scene", 4.0, kernels_error="RuntimeError: boom")]
+    md = wp.table(rows)
+    assert "| kernel | t = 1.0 s |" in md and "| a | 1.000 |" in md
+    assert "Kernel timing failed at t = 4.0 s: RuntimeError: boom" in md
+    assert "| scene | 4.0 | 8.000 |" in md  # the row itself is there
+
+
+def test_kernel_key_is_the_name_the_cpu_path_records():
+    key = _module()._kernel_key
+    assert key("forward kernel _solver_iteration__locals__kernel_1a2b3c4d") == "_solver_iteration__locals__kernel"
+    assert key("backward kernel update_gradient_cg_00ff00ff") == "update_gradient_cg"
+    assert key("backward kernel mul_m_dense_1234abcd_cuda_kernel_forward") == "mul_m_dense"
+    assert key("forward kernel no_hash") == "no_hash"
+
+
+def _fake_timing(results, fail_step=False):
+    import types
+
+    calls = []
+    fake = types.SimpleNamespace(TIMING_KERNEL=1, TIMING_MEMSET=8)
+    fake.timing_begin = lambda cuda_filter: calls.append(("begin", cuda_filter))
+    fake.timing_end = lambda: calls.append(("end",)) or results
+
+    def step():
+        calls.append(("step",))
+        if fail_step:
+            raise RuntimeError("step failed")
+    return fake, step, calls
+
+
+def test_gpu_kernels_sum_ms_and_launches_per_step_by_kernel():
+    import types
+
+    r = types.SimpleNamespace
+    results = [r(name="forward kernel solve_aaaaaaaa", filter=1, elapsed=0.3),
+               r(name="forward kernel solve_aaaaaaaa", filter=1, elapsed=0.5),
+               r(name="forward kernel init_bbbbbbbb", filter=1, elapsed=1.2),
+               r(name="memset", filter=8, elapsed=9.0)]
+    fake, step, calls = _fake_timing(results)
+    loads = []
+    out = _module().gpu_kernels(fake, lambda: loads.append(1), step, 2)
+    assert loads == [1] and calls == [("begin", 1), ("step",), ("step",), ("end",)]
+    assert list(out["kernels_ms"]) == ["init", "solve"]  # the heaviest first
+    assert out["kernels_ms"] == pytest.approx({"init": 0.6, "solve": 0.4})
+    assert out["kernel_launch_counts"] == {"init": 0.5, "solve": 1.0} and out["kernel_steps"] == 2
+    assert "kernels_error" not in out
+
+
+def test_gpu_kernels_failure_is_the_rows_error_and_ends_the_timing():
+    fake, step, calls = _fake_timing([], fail_step=True)
+    out = _module().gpu_kernels(fake, lambda: None, step, 3)
+    assert out == {"kernels_error": "RuntimeError: step failed"}
+    assert calls == [("begin", 1), ("step",), ("end",)]  # the timing state is popped all the same
+    fake, step, calls = _fake_timing([])
+    assert _module().gpu_kernels(fake, lambda: None, step, 1) == {
+        "kernels_error": "no kernel launches timed over 1 uncaptured steps"}
+
+    def no_load():
+        raise ValueError("no state")
+    assert _module().gpu_kernels(fake, no_load, step, 1) == {"kernels_error": "ValueError: no state"}
 
 
 def test_worlds_cycle_through_the_nine_episodes():
@@ -129,4 +218,5 @@ def test_timed_launch_counter_sums_host_time_per_kernel():
         fake.launch(kernel, dim=1)
         fake.launch_tiled("other", dim=1)
     assert counter.count == 3 and set(counter.seconds) == {"solve", "other"}
+    assert counter.counts == {"solve": 2, "other": 1}
     assert 0.015 < counter.seconds["solve"] < 1.0 and counter.seconds["other"] < counter.seconds["solve"]
