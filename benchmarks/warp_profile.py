@@ -250,12 +250,14 @@ def gpu_kernels(wp, load, step, steps: int) -> dict:
         return {"kernels_error": f"{type(e).__name__}: {e}".strip()}
 
 
-def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int) -> dict:
+def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax: int, njmax: int,
+              kernels: bool = True) -> dict:
     """MuJoCo Warp's step from `state` (tiled): ms per step and per function. On a CUDA
     device the step is graph-captured and timed by CUDA events, as MuJoCo Warp's testspeed
     does; on Warp's CPU device it is called directly and timed by the host clock. Per kernel
     (`kernels_ms`, `kernel_launch_counts`, the heaviest first): on CUDA the GPU time of a few
-    uncaptured steps (`gpu_kernels`), on the CPU the host time of the timed steps."""
+    uncaptured steps (`gpu_kernels`, only with `kernels`: they cost steps of their own), on the
+    CPU the host time of the timed steps."""
     import mujoco
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
@@ -326,10 +328,12 @@ def warp_step(scene, changes: dict, state: dict, envs: int, steps: int, nconmax:
     # ms per step by function: the mean on CUDA, the median on the host (as step_ms)
     per_step = {k: float(np.sum(v)) / steps if cuda else float(np.median(v)) * len(v) / steps
                 for k, v in times.items()}
-    if cuda:  # each kernel's GPU time, from uncaptured steps (their own launches, not the graph's)
-        kernels = gpu_kernels(wp, load, lambda: mjw.step(m, d), min(steps, KERNEL_STEPS))
-    else:  # host ms per step by kernel (the mean over the timed steps)
+    if not cuda:  # host ms per step by kernel (the mean over the timed steps)
         kernels = _by_kernel({k: v * 1e3 for k, v in launches.seconds.items()}, launches.counts, steps)
+    elif kernels:  # each kernel's GPU time, from uncaptured steps (their own launches, not the graph's)
+        kernels = gpu_kernels(wp, load, lambda: mjw.step(m, d), min(steps, KERNEL_STEPS))
+    else:
+        kernels = {}
     return {
         "step_ms": step_ms, "env_steps_per_s": envs / step_ms * 1e3,
         "simulated_s_per_wall_s": envs / step_ms * 1e3 * float(mjm.opt.timestep), "finite": finite,
@@ -540,8 +544,9 @@ def profile(out: str, settings: list[str], envs: int, steps: int, at: tuple[floa
         sim = Simulator(impl=impl, scene=scene, nworld=envs)
         for variant in variants:
             for t in at:
+                # profile.md tabulates the scene's kernels only: the GPU's extra steps for it alone
                 r = warp_step(scene, VARIANTS[variant], states[t], envs, steps,
-                              sim.contacts_per_world(), sim.constraints_per_world())
+                              sim.contacts_per_world(), sim.constraints_per_world(), kernels=variant == "scene")
                 row = {"setting": name, "variant": variant, "t": t, "envs": envs, "steps": steps,
                        "device": name_device, **r}
                 if variant == "scene":

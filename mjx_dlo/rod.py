@@ -217,10 +217,9 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
         raise ValueError(f"unknown banded solver {solver!r}: choose one of {', '.join(SOLVERS)}")
     if solver == "warp":
         return _solve_banded_warp(masses, scale, band, rhs)
-    n1 = rhs.shape[0]
     diag, lower = _pair_blocks(masses, scale, band)
     npairs = diag.shape[0]
-    r = jnp.pad(rhs, ((0, 2 * npairs - n1), (0, 0))).reshape(npairs, 6)
+    r = _to_pairs(rhs, npairs)
     upper = jnp.concatenate([lower[1:].swapaxes(-1, -2), jnp.zeros_like(lower[:1])])  # A[p, p+1]
     if solver == "thomas":
         x = _block_thomas(diag, lower, upper, r)
@@ -229,7 +228,17 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
         eye = jnp.broadcast_to(jnp.eye(6, dtype=diag.dtype), (pad, 6, 6))
         lower, upper = (jnp.pad(a, ((0, pad), (0, 0), (0, 0))) for a in (lower, upper))
         x = _cyclic_reduction(jnp.concatenate([diag, eye]), lower, upper, jnp.pad(r, ((0, pad), (0, 0))))[:npairs]
-    return x.reshape(2 * npairs, 3)[:n1]
+    return _from_pairs(x, rhs.shape[0])
+
+
+def _to_pairs(v: jax.Array, npairs: int) -> jax.Array:
+    """Vertex rows (n+1, 3) as `_pair_blocks`' pair rows (P, 6), padded with a zero vertex."""
+    return jnp.pad(v, ((0, 2 * npairs - v.shape[0]), (0, 0))).reshape(npairs, 6)
+
+
+def _from_pairs(x: jax.Array, n1: int) -> jax.Array:
+    """`_to_pairs` undone: (P, 6) -> (n+1, 3)."""
+    return x.reshape(-1, 3)[:n1]
 
 
 def _solve_banded_warp(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array) -> jax.Array:
@@ -238,16 +247,12 @@ def _solve_banded_warp(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs
     vector (symmetric: the transposed solve is the solve) and never the kernel."""
     from mjx_dlo import _warp_rod
 
-    n1 = rhs.shape[0]
-
     def matvec(v):
         return masses[:, None] * v + scale * band_matvec(band, v)
 
     def solve(_, b):
         diag, lower = _pair_blocks(masses, scale, band)
-        npairs = diag.shape[0]
-        r = jnp.pad(b, ((0, 2 * npairs - n1), (0, 0))).reshape(npairs, 6)
-        return _warp_rod.thomas(diag, lower, r).reshape(2 * npairs, 3)[:n1]
+        return _from_pairs(_warp_rod.thomas(diag, lower, _to_pairs(b, diag.shape[0])), b.shape[0])
 
     return jax.lax.custom_linear_solve(matvec, rhs, solve, symmetric=True)
 
