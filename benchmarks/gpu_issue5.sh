@@ -10,6 +10,9 @@
 #                                                       constraint rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh factorization ENVS     physics throughput (whole episodes) with MuJoCo Warp's dense
 #                                                       Newton factorization and mjx_dlo._warp_newton's structured one
+#   bash benchmarks/gpu_issue5.sh solve ENVS           implicit_2ms whole episodes with each bending solver
+#                                                       (SOLVERS, default warp,thomas), then the solve alone
+#                                                       at 4,096 and ENVS worlds (benchmarks/implicit_solve.py)
 #   bash benchmarks/gpu_issue5.sh kernels ENVS[,ENVS...]   the Newton fill and factorization kernels alone, MuJoCo
 #                                                       Warp's and mjx_dlo._warp_newton's (benchmarks/newton_kernels.py)
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
@@ -65,6 +68,16 @@ case "$1" in
         | grep -v "iterations limit" | tail -2
       rc=$((rc | PIPESTATUS[0]))
     done ;;
+  solve)
+    # The episodes first (the goal's measure), in two thirds of LIMIT; the solvers share one run,
+    # so their ratio is fair.
+    timeout "$((limit * 2 / 3))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
+      --bending-solver "${SOLVERS:-warp,thomas}" --envs "$2" --out "$root/solve_episode.jsonl" 2>&1 \
+      | grep -v "iterations limit" | tail -3
+    rc=${PIPESTATUS[0]}
+    VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$((limit / 3))" \
+      python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
+    rc=$((rc | PIPESTATUS[0])) ;;
   kernels)
     rc=0
     for n in ${2//,/ }; do
