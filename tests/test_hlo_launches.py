@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import gzip
 
+import pytest
+
 from conftest import benchmark_script
 
 HLO = """HloModule jit_step, is_scheduled=true
@@ -69,3 +71,28 @@ def test_cli_reads_gzip_and_refuses_other_files(tmp_path, capsys):
     assert hl.main([str(path), "--scale-loop", "eight"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("error: ") for line in err)
+
+
+def test_rollout_launches_refuses_bad_input(tmp_path, capsys):
+    rl = benchmark_script("rollout_launches")
+    assert rl.main([]) == 2
+    assert rl.main([str(tmp_path / "out"), "--envs", "0"]) == 2
+    (tmp_path / "file").write_text("")
+    assert rl.main([str(tmp_path / "file" / "out")]) == 2  # a directory under a file
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("error: ") for line in err)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_a_rollout_control_step_launches_what_a_scripted_one_does(tmp_path):
+    """The claim `rollout_launches.py` exists to check: training adds no kernels of note around
+    the physics (the policy, expert and records: a few hundred launches per control step)."""
+    rl, hl = benchmark_script("rollout_launches"), benchmark_script("hlo_launches")
+    texts = rl.compiled_texts(envs=2, scene="explicit_1ms", impl="warp")
+    scripted = hl.loops(*hl.computations(texts["scripted"]))[0]["per_trip"]
+    control = [r for r in hl.loops(*hl.computations(texts["rollout"])) if r["depth"] == 0 and r["trips"] == 80]
+    assert len(control) == 1
+    # XLA fuses the bigger program somewhat further (2 envs: 10,765 against 12,586): at most the
+    # scripted count and a few percent, and the physics all there.
+    assert 0.7 * scripted < control[0]["per_trip"] < 1.05 * scripted
