@@ -6,9 +6,9 @@ optimised HLO modules and prints their kernel launches per loop (`hlo_launches.p
 
     python benchmarks/rollout_launches.py OUT [--envs 16] [--scene implicit_2ms] [--impl warp]
 
-Equal launches per control step mean the rollout's extra wall time on a GPU is the physics'
-own, data-dependent work under the policy's actions (solver iterations, contacts), not
-anything the training step adds around it. OUT gets scripted.hlo.txt.gz, rollout.hlo.txt.gz
+Equal launches per control step rule out the training step's structure as the cause of the
+rollout's extra wall time on a GPU; what is left is the physics' own, data-dependent work under
+the policy's actions (solver iterations, contacts). OUT gets scripted.hlo.txt.gz, rollout.hlo.txt.gz
 and launches.md.
 """
 

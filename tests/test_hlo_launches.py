@@ -1,5 +1,6 @@
 """benchmarks/hlo_launches.py on a hand-written HLO module: nested loops' trip counts
-multiply, instructions that launch nothing are not counted, one-line errors."""
+multiply, instructions that launch nothing are not counted, one-line errors; and
+benchmarks/rollout_launches.py, which counts a compiled rollout's launches with it."""
 
 from __future__ import annotations
 
@@ -85,7 +86,7 @@ def test_rollout_launches_refuses_bad_input(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_a_rollout_control_step_launches_what_a_scripted_one_does(tmp_path):
+def test_a_rollout_control_step_launches_what_a_scripted_one_does():
     """The claim `rollout_launches.py` exists to check: training adds no kernels of note around
     the physics (the policy, expert and records: a few hundred launches per control step)."""
     rl, hl = benchmark_script("rollout_launches"), benchmark_script("hlo_launches")
