@@ -37,14 +37,15 @@ def compiled_texts(envs: int, scene: str, impl: str) -> dict[str, str]:
 
     env = make_env(impl, envs, scene)
     sim, plan = env.sim, probes.plan(2, scene=SCENES[scene])
-    state = sim.batched["init"](jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32), plan["q0"], plan["tcp0"],
-                                plan["pinned"])
+    # Shapes are all that compiling needs: nothing is initialised or run.
+    state = jax.eval_shape(sim.batched["init"], jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32), plan["q0"],
+                           plan["tcp0"], plan["pinned"])
     scripted = sim.batched["step"].lower(state, jnp.zeros((envs, 4))).compile().as_text()
     # The smallest config of this batch: PPO and the buffer are not part of the rollout.
     config = ActiveConfig(envs=envs, episodes_per_update=envs, minibatch=envs, estimator_batch=envs,
                           buffer=envs, scene=scene)
     trainer = Trainer(env, config)
-    learner = trainer.init(jax.random.key(0))
+    learner = trainer.abstract()
     rollout = trainer.collect.lower(learner.agent, learner.normaliser, jax.random.key_data(jax.random.key(1)),
                                     jnp.float32(1.0), jnp.float32(0.0)).compile().as_text()
     return {"scripted": scripted, "rollout": rollout}
