@@ -100,7 +100,8 @@ class ActiveProbe(Env):
     def backend(self) -> str:
         return "mjx"
 
-    def _observe(self, sim_state):
+    def observation(self, sim_state) -> jax.Array:
+        """The observation (97,) of a simulator state: proprioception, then deformation."""
         features, proprio = self.sim.observe(sim_state)
         return jnp.concatenate([proprio, features])
 
@@ -113,11 +114,11 @@ class ActiveProbe(Env):
         phi = jax.random.uniform(rng)
         sim_state = self.sim.reset(stiffness_from_phi(phi), self._q0, self._tcp0, jnp.asarray(False))
         zero = jnp.zeros(())
-        return State(pipeline_state=sim_state, obs=self._observe(sim_state), reward=zero, done=zero,
+        return State(pipeline_state=sim_state, obs=self.observation(sim_state), reward=zero, done=zero,
                      metrics={}, info=self._info(sim_state, phi))
 
     def step(self, state: State, action: jax.Array) -> State:
         sim_state = self.sim.step(state.pipeline_state, physical_action(action))
         done = (sim_state.step >= self.episode_steps).astype(jnp.float32)
-        return state.replace(pipeline_state=sim_state, obs=self._observe(sim_state), reward=jnp.zeros(()),
+        return state.replace(pipeline_state=sim_state, obs=self.observation(sim_state), reward=jnp.zeros(()),
                              done=done, info=self._info(sim_state, state.info["phi"]))

@@ -19,6 +19,8 @@ contact forces).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -138,6 +140,13 @@ class Simulator:
 
     def step(self, state: SimState, action: jax.Array) -> SimState:
         """One control step (1 / control_hz seconds) for action [gripper, dx, dy, dz]."""
+        return self.step_recorded(state, action)[0]
+
+    def step_recorded(self, state: SimState, action: jax.Array,
+                      record: Callable[[mjx.Data], Any] = lambda data: ()) -> tuple[SimState, Any]:
+        """`step`, also returning `record(data)` after each of its physics steps, stacked along
+        a leading axis of `Scene.substeps`: what happens inside a control interval (the
+        constraint solver's iterations, say) for diagnostics. Pure and jittable, like `step`."""
         tcp_target, q_new, grip = controller.command(self.kinematics, state.tcp_target, state.q_cmd, action)
         n = self.scene.substeps
         fingers = controller.finger_target(grip, self.panda)
@@ -146,10 +155,11 @@ class Simulator:
             # Joint targets move linearly over the interval, so the arm never jumps.
             q = state.q_cmd + (q_new - state.q_cmd) * (k + 1) / n
             ctrl = data.ctrl.at[self.index.arm_actuators].set(q).at[self.index.gripper_actuator].set(fingers)
-            return self.physics_step(data.replace(ctrl=ctrl), state.stiffness), None
+            data = self.physics_step(data.replace(ctrl=ctrl), state.stiffness)
+            return data, record(data)
 
-        data, _ = jax.lax.scan(substep, state.data, jnp.arange(n))
-        return state.replace(data=data, tcp_target=tcp_target, q_cmd=q_new, grip=grip, step=state.step + 1)
+        data, records = jax.lax.scan(substep, state.data, jnp.arange(n))
+        return state.replace(data=data, tcp_target=tcp_target, q_cmd=q_new, grip=grip, step=state.step + 1), records
 
     def init(self, stiffness: jax.Array, q0: jax.Array, tcp0: jax.Array, pinned: jax.Array) -> SimState:
         """The cable straight on the table, the arm at q0 with open fingers, not yet settled."""
