@@ -13,6 +13,9 @@
 #   bash benchmarks/gpu_issue5.sh solve ENVS           implicit_2ms whole episodes with each bending solver
 #                                                       (SOLVERS, default warp,thomas), then the solve alone
 #                                                       at 4,096 and ENVS worlds (benchmarks/implicit_solve.py)
+#   bash benchmarks/gpu_issue5.sh iterations ENVS [ACTORS]  every world's Newton iterations per physics step, the
+#                                                       scripts against training's actors, at ENVS worlds
+#                                                       (benchmarks/rollout_iterations.py, implicit_2ms, 4 s)
 #   bash benchmarks/gpu_issue5.sh kernels ENVS[,ENVS...]   the Newton fill and factorization kernels alone, MuJoCo
 #                                                       Warp's and mjx_dlo._warp_newton's (benchmarks/newton_kernels.py)
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
@@ -78,6 +81,10 @@ case "$1" in
     VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$((limit / 3))" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=$((rc | PIPESTATUS[0])) ;;
+  iterations)
+    timeout "$limit" python3 benchmarks/rollout_iterations.py "$root/iterations_$2" --envs "$2" \
+      --actors "${3:-mode2,expert,demonstrator,policy}" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -15
+    rc=${PIPESTATUS[0]} ;;
   kernels)
     rc=0
     for n in ${2//,/ }; do
