@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mjx_dlo.cli import UsageError, _atomic_write, _Parser, _positive  # noqa: E402
+from mjx_dlo.cli import _atomic_write, _Parser, _positive  # noqa: E402
 from mjx_dlo.data import _atomic_json  # noqa: E402
 from mjx_dlo.config import SCENES  # noqa: E402
 
@@ -162,11 +162,8 @@ def main(argv=None) -> int:
     p.add_argument("--impl", choices=("jax", "warp"), default="warp")
     p.add_argument("--actors", type=_actors, default=list(ACTORS), help=f"comma-separated, of {', '.join(ACTORS)}")
     p.add_argument("--seed", type=int, default=0)
-    try:
-        args = p.parse_args(argv)
-        os.makedirs(args.out, exist_ok=True)
-    except (UsageError, OSError) as e:  # an OSError names the directory it could not make
-        print(f"error: {e}", file=sys.stderr)
+    args = p.parse_into_out(argv)
+    if args is None:
         return 2
     scene = SCENES[args.scene]
     its = measure(args.envs, args.seconds, args.scene, args.impl, args.actors, args.seed)

@@ -22,7 +22,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from mjx_dlo.cli import UsageError, _Parser, _positive  # noqa: E402
+from mjx_dlo.cli import _Parser, _positive  # noqa: E402
 from mjx_dlo.config import SCENES  # noqa: E402
 
 
@@ -59,11 +59,8 @@ def main(argv=None) -> int:
     p.add_argument("--envs", type=_positive(int), default=16)
     p.add_argument("--scene", choices=tuple(SCENES), default="implicit_2ms")
     p.add_argument("--impl", choices=("jax", "warp"), default="warp")
-    try:
-        args = p.parse_args(argv)
-        os.makedirs(args.out, exist_ok=True)
-    except (UsageError, OSError) as e:  # an OSError names the directory it could not make
-        print(f"error: {e}", file=sys.stderr)
+    args = p.parse_into_out(argv)
+    if args is None:
         return 2
     report = [f"# Kernel launches: one scripted control step and one training rollout "
               f"({args.envs} envs, {args.scene}, impl {args.impl})\n"]

@@ -32,6 +32,17 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse prints usage and exits; we want one line
         raise UsageError(message)
 
+    def parse_into_out(self, argv=None) -> argparse.Namespace | None:
+        """The arguments, with the directory `args.out` made; on bad input one `error:` line on
+        stderr and None (the caller exits with status 2)."""
+        try:
+            args = self.parse_args(argv)
+            os.makedirs(args.out, exist_ok=True)
+        except (UsageError, OSError) as e:  # an OSError names the directory it could not make
+            print(f"error: {e}", file=sys.stderr)
+            return None
+        return args
+
 
 def _mode(text: str) -> int:
     try:
