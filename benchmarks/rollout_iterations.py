@@ -27,6 +27,7 @@ and table.md.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -37,10 +38,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mjx_dlo.cli import _atomic_write, _Parser, _positive  # noqa: E402
 from mjx_dlo.data import _atomic_json  # noqa: E402
+from mjx_dlo.preset import _write  # noqa: E402
 from mjx_dlo.config import SCENES  # noqa: E402
 
 ACTORS = ("mode1", "mode2", "mode3", "expert", "demonstrator", "policy", "gripper_noise", "tcp_noise")
-ENV_ACTORS = ACTORS[3:]
 
 
 def _actors(text: str) -> list[str]:
@@ -87,18 +88,24 @@ def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str],
     k_learner, k_reset, k_act = jax.random.split(key, 3)
     learner = trainer.init(k_learner)
 
-    @jax.jit
-    def act(name_id, obs, k):
-        """The env actors' actions (envs, 4) in [-1, 1], ENV_ACTORS[name_id]'s."""
+    @functools.partial(jax.jit, static_argnums=0)
+    def act(name, obs, k):
+        """Actor `name`'s actions (envs, 4) in [-1, 1] (an env actor of ACTORS; each compiles its own)."""
         label = jax.vmap(env.expert)(obs)
+        if name == "expert":
+            return label
+        if name == "policy":
+            gaussian = dist.create_dist(trainer.network.policy_network.apply(learner.normaliser, learner.agent.policy,
+                                                                             obs))
+            return dist.postprocess(gaussian.loc + gaussian.scale * jax.random.normal(k, gaussian.loc.shape))
         noise = config.bc_noise * jax.random.normal(k, label.shape)
         gripper = jnp.arange(label.shape[-1]) == 0
+        noise = {"demonstrator": noise, "gripper_noise": jnp.where(gripper, noise, 0.0),
+                 "tcp_noise": jnp.where(gripper, 0.0, noise)}[name]
         # as the rollout's demonstrations: tanh(arctanh(clip(label + noise))), the clip alone
-        noisy = [jnp.clip(label + n, -0.999, 0.999) for n in (noise, jnp.where(gripper, noise, 0.0),
-                                                              jnp.where(gripper, 0.0, noise))]
-        gaussian = dist.create_dist(trainer.network.policy_network.apply(learner.normaliser, learner.agent.policy, obs))
-        sampled = dist.postprocess(gaussian.loc + gaussian.scale * jax.random.normal(k, gaussian.loc.shape))
-        return jnp.stack([label, noisy[0], sampled, noisy[1], noisy[2]])[name_id]
+        return jnp.clip(label + noise, -0.999, 0.999)
+
+    env_reset = jax.jit(jax.vmap(env.reset))  # once for all the env actors: it compiles a physics step
 
     out = {}
     for name in actors:
@@ -108,17 +115,18 @@ def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str],
             plan = probes.plan(int(name[4:]), scene=sim.scene)
             stiffness = jnp.geomspace(E_MIN, E_MAX, envs).astype(jnp.float32)
             state = sim.batched["init"](stiffness, plan["q0"], plan["tcp0"], plan["pinned"])
-            state = sim.batched["mark_rest"](scripted_step(state, jnp.zeros((envs, 4)))[0])  # `Simulator.reset`
+            # `Simulator.reset` through the step compiled already (reset's own would compile another)
+            state = sim.batched["mark_rest"](scripted_step(state, jnp.zeros((envs, 4)))[0])
             actions = np.asarray(plan["actions"])
             for k in range(steps):
                 state, rec = scripted_step(state, jnp.broadcast_to(actions[k], (envs, 4)))
                 records.append(np.asarray(rec))
         else:
-            state = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, envs))
-            name_id, k = ENV_ACTORS.index(name), k_act
+            state = env_reset(jax.random.split(k_reset, envs))
+            k = k_act
             for _ in range(steps):
                 k, k_step = jax.random.split(k)
-                state, rec = env_step(state, act(name_id, state.obs, k_step))
+                state, rec = env_step(state, act(name, state.obs, k_step))
                 records.append(np.asarray(rec))
         out[name] = np.stack(records, axis=1).astype(np.int16)
         log(f"{name}: {time.perf_counter() - t0:.0f} s")
@@ -148,11 +156,6 @@ def table(rows: dict[str, dict], envs: int, scene: str, impl: str, limit: int) -
     return "\n".join(lines) + "\n"
 
 
-def _write_text(path: str, text: str) -> None:
-    with open(path, "w") as f:
-        f.write(text)
-
-
 def main(argv=None) -> int:
     p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", help="directory for iterations.npz, summary.json and table.md")
@@ -174,7 +177,7 @@ def main(argv=None) -> int:
     # each file whole or not at all: a killed run leaves no table that looks finished
     _atomic_write(os.path.join(args.out, "iterations.npz"), lambda tmp: np.savez_compressed(tmp, **its))
     _atomic_json(os.path.join(args.out, "summary.json"), {**meta, "actors": rows})
-    _atomic_write(os.path.join(args.out, "table.md"), lambda tmp: _write_text(tmp, text))
+    _write(os.path.join(args.out, "table.md"), text)
     print(text, end="")
     return 0
 

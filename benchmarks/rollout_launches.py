@@ -24,6 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from mjx_dlo.cli import _Parser, _positive  # noqa: E402
 from mjx_dlo.config import SCENES  # noqa: E402
+from mjx_dlo.preset import _write  # noqa: E402
 
 
 def compiled_texts(envs: int, scene: str, impl: str) -> dict[str, str]:
@@ -70,8 +71,7 @@ def main(argv=None) -> int:
         comps, entry = hlo_launches.computations(text)
         report += [f"\n## {name}\n\n", hlo_launches.table(hlo_launches.loops(comps, entry))]
     text = "".join(report)
-    with open(os.path.join(args.out, "launches.md"), "w") as f:
-        f.write(text)
+    _write(os.path.join(args.out, "launches.md"), text)
     print(text, end="")
     return 0
 
