@@ -18,6 +18,9 @@ Actors (each `--envs` episodes from the same key, `--seconds` of the 8 s probe):
                 the training rollout acts when asked for demonstrations: what phase 1 clones;
   policy        a freshly initialised policy sampling with its full noise, as the training
                 step's parts were timed (`profile_step.py --stages parts`);
+  clone         the policy behaviour cloning aims at (`Trainer.clone`: mean arctanh of the
+                expert's label clipped to +-bc_clip, pre-tanh std bc_std), sampled as the
+                rollout samples: what phase 3 starts from, without training one;
   gripper_noise, tcp_noise  the demonstrator's noise (the same draws) on the gripper command
                 alone or on the TCP displacement alone: which of the two makes the solver work.
 OUT gets iterations.npz (actor -> (envs, control steps, physics steps) iterations), summary.json
@@ -41,7 +44,7 @@ from mjx_dlo.data import _atomic_json  # noqa: E402
 from mjx_dlo.preset import _write  # noqa: E402
 from mjx_dlo.config import SCENES  # noqa: E402
 
-ACTORS = ("mode1", "mode2", "mode3", "expert", "demonstrator", "policy", "gripper_noise", "tcp_noise")
+ACTORS = ("mode1", "mode2", "mode3", "expert", "demonstrator", "policy", "clone", "gripper_noise", "tcp_noise")
 
 
 def _actors(text: str) -> list[str]:
@@ -98,6 +101,9 @@ def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str],
             gaussian = dist.create_dist(trainer.network.policy_network.apply(learner.normaliser, learner.agent.policy,
                                                                              obs))
             return dist.postprocess(gaussian.loc + gaussian.scale * jax.random.normal(k, gaussian.loc.shape))
+        if name == "clone":
+            loc = jnp.arctanh(jnp.clip(label, -config.bc_clip, config.bc_clip))
+            return dist.postprocess(loc + config.bc_std * jax.random.normal(k, label.shape))
         noise = config.bc_noise * jax.random.normal(k, label.shape)
         gripper = jnp.arange(label.shape[-1]) == 0
         noise = {"demonstrator": noise, "gripper_noise": jnp.where(gripper, noise, 0.0),
