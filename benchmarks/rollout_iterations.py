@@ -3,6 +3,7 @@ under the scripted probes and under the actors of active training (issue 5, item
 
     python benchmarks/rollout_iterations.py OUT [--envs 16] [--seconds 4] [--scene implicit_2ms]
                                                [--impl warp] [--actors mode1,...,policy] [--seed 0]
+                                               [--tolerance 1e-6]
 
 Why: a batched solver (MuJoCo Warp, MJX) runs its Newton loop until the batch's slowest world
 has converged, so a physics step costs what its worst world needs, not the mean. The training
@@ -30,6 +31,7 @@ and table.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import os
 import sys
@@ -57,17 +59,21 @@ def _actors(text: str) -> list[str]:
 
 
 def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str], seed: int = 0,
-            log=print) -> dict[str, np.ndarray]:
-    """actor -> Newton iterations (envs, control steps, physics steps) of every world."""
+            tolerance: float | None = None, log=print) -> dict[str, np.ndarray]:
+    """actor -> Newton iterations (envs, control steps, physics steps) of every world, in the
+    named scene with its solver tolerance replaced by `tolerance` if given."""
     import jax
     import jax.numpy as jnp
 
     from mjx_dlo import probes
-    from mjx_dlo.active import ActiveConfig, Trainer, make_env
+    from mjx_dlo.active import ActiveConfig, Trainer
     from mjx_dlo.config import E_MAX, E_MIN
     from mjx_dlo.env import physical_action
 
-    env = make_env(impl, envs, scene)
+    from mjx_dlo.env import ActiveProbe
+
+    settings = SCENES[scene] if tolerance is None else dataclasses.replace(SCENES[scene], tolerance=tolerance)
+    env = ActiveProbe(impl=impl, nworld=envs, scene=settings)
     sim = env.sim
     steps = max(1, int(round(seconds * sim.scene.control_hz)))
     iterations = lambda data: data._impl.solver_niter  # noqa: E731  MJX's Data, either implementation
@@ -171,15 +177,17 @@ def main(argv=None) -> int:
     p.add_argument("--impl", choices=("jax", "warp"), default="warp")
     p.add_argument("--actors", type=_actors, default=list(ACTORS), help=f"comma-separated, of {', '.join(ACTORS)}")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tolerance", type=_positive(float), default=None, help="solver tolerance (default: the scene's)")
     args = p.parse_into_out(argv)
     if args is None:
         return 2
     scene = SCENES[args.scene]
-    its = measure(args.envs, args.seconds, args.scene, args.impl, args.actors, args.seed)
+    its = measure(args.envs, args.seconds, args.scene, args.impl, args.actors, args.seed, args.tolerance)
     rows = {name: summarise(x, scene.iterations, scene.control_hz) for name, x in its.items()}
     meta = {"envs": args.envs, "seconds": args.seconds, "scene": args.scene, "impl": args.impl, "seed": args.seed,
-            "limit": scene.iterations}
-    text = table(rows, args.envs, args.scene, args.impl, scene.iterations)
+            "limit": scene.iterations, "tolerance": args.tolerance or scene.tolerance}
+    label = args.scene if args.tolerance is None else f"{args.scene}, tolerance {args.tolerance:g}"
+    text = table(rows, args.envs, label, args.impl, scene.iterations)
     # each file whole or not at all: a killed run leaves no table that looks finished
     _atomic_write(os.path.join(args.out, "iterations.npz"), lambda tmp: np.savez_compressed(tmp, **its))
     _atomic_json(os.path.join(args.out, "summary.json"), {**meta, "actors": rows})
