@@ -38,10 +38,15 @@ class Preset:
     active_episodes: int
     """Phase-3 (joint PPO) training episodes (paper: 60,000)."""
     envs: int
-    """Parallel simulated episodes, for generation and RL, unless `--envs` says otherwise."""
+    """Parallel simulated episodes of RL, unless `--envs` says otherwise."""
+    generation_envs: int
+    """Parallel scripted episodes per generation batch, unless `--envs` says otherwise (then it
+    is both). The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
+    batch, where RL's 4,096 would simulate three (12,288: a short last batch runs at the
+    compiled size) at a smaller batch's lower rate. The episodes are the same either way."""
 
 
-PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=4096)}
+PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=4096, generation_envs=10_240)}
 
 PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 """Sec. III-B: the active framework's error on phi over 100 episodes, after 60,000 episodes."""
@@ -49,13 +54,13 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
-              data_root: str | None = None, env=None) -> dict:
+              data_root: str | None = None, env=None, generation_envs: int | None = None) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
     kill-safe), the active stage gets what is left and pauses with a checkpoint. `env`
     replaces the active-perception environment (tests); `data_root` is where the datasets are
-    kept (default `out/modes/data`).
+    kept (default `out/modes/data`). `generation_envs` replaces the preset's generation batch.
     """
     from mjx_dlo import active, compare
 
@@ -66,7 +71,8 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     os.makedirs(out, exist_ok=True)
     modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
     modes = compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
-                                  envs=active_config.envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
+                                  envs=generation_envs or preset.generation_envs, data_root=data_root, quiet=quiet,
+                                  scene=active_config.scene)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return write_stages(out, preset, modes_run, active_run, "paused", active_config.scene)

@@ -20,7 +20,8 @@ from test_active import CONFIG as ACTIVE_CONFIG
 from test_active import _env
 
 MODES_CONFIG = supervised.TrainConfig(epochs=6, patience=3, batch_size=8, chunk=6)
-TINY = preset.Preset("tiny", mode_episodes=60, active_episodes=ACTIVE_CONFIG.episodes, envs=ACTIVE_CONFIG.envs)
+TINY = preset.Preset("tiny", mode_episodes=60, active_episodes=ACTIVE_CONFIG.episodes, envs=ACTIVE_CONFIG.envs,
+                     generation_envs=ACTIVE_CONFIG.envs)
 
 
 def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
@@ -79,3 +80,26 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert "drop --scene" in capsys.readouterr().err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
+
+
+def test_generation_runs_in_its_own_batch_unless_envs_says(monkeypatch, tmp_path):
+    """The paper's datasets are generated 10,240 at a time (one batch per mode), RL in 4,096;
+    `--envs` sets both."""
+    from mjx_dlo import compare
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(out, episodes, config, impl="auto", envs=256, **kwargs):
+        seen.append(envs)
+        raise Stop
+
+    monkeypatch.setattr(compare, "compare_modes", spy)
+    paper = preset.PRESETS["paper"]
+    assert paper.generation_envs >= paper.mode_episodes > paper.envs  # one batch a mode
+    for argv, want in (([], paper.generation_envs), (["--envs", "512"], 512)):
+        with pytest.raises(Stop):
+            train_cli.main(["--preset", "paper", "--out", str(tmp_path / "paper"), *argv])
+        assert seen.pop() == want
