@@ -367,7 +367,7 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
         stiffness = stiffness_of(gen.seed, ids)
         t0 = time.perf_counter()
         batch = rollout(stiffness)
-        seconds = time.perf_counter() - t0
+        batch_seconds = time.perf_counter() - t0
         reasons = faults(batch, gen.probe_mode, gen.max_slip)
         keep = np.array([not r for r in reasons])
         shard = {
@@ -376,7 +376,7 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
             "action": batch["action"][keep].astype(np.float32),
             "nodes0": batch["nodes0"][keep].astype(np.float32),
             "stiffness": stiffness[keep], "phi": phi_from_stiffness(stiffness[keep]), "episode": ids[keep],
-            "first": np.int64(next_id), "count": np.int64(envs), "seconds": np.float64(seconds),
+            "first": np.int64(next_id), "count": np.int64(envs), "seconds": np.float64(batch_seconds),
             "rejected": ids[~keep], "rejected_stiffness": stiffness[~keep],
             "reasons": np.array([r for r in reasons if r], dtype=str).reshape(-1),
         }

@@ -57,6 +57,30 @@ def test_same_data_for_any_batch_size_and_after_a_kill(tmp_path):
     np.testing.assert_allclose(a["phi"], phi_from_stiffness(a["stiffness"]))
 
 
+def test_simulation_time_is_the_sum_of_the_batches(tmp_path, monkeypatch):
+    """meta.json's simulation_seconds is every batch's rollout time summed (also over a resume),
+    each shard keeping its own."""
+    clock = {"t": 0.0}
+    monkeypatch.setattr(data.time, "perf_counter", lambda: clock["t"])
+    rollout = synthetic_rollout(3)
+
+    def takes(seconds):
+        def run(stiffness):
+            clock["t"] += seconds
+            return rollout(stiffness)
+        return run
+
+    gen = data.Generation(mode=3, seed=7, impl="jax")
+    out = str(tmp_path / "d")
+    data.generate(out, gen, 10, envs=10, quiet=True, rollout=takes(3.0))  # one batch
+    assert json.load(open(os.path.join(out, "meta.json")))["simulation_seconds"] == pytest.approx(3.0)
+    meta = data.generate(out, gen, 30, envs=10, quiet=True, rollout=takes(5.0))  # two more
+    assert meta["simulation_seconds"] == pytest.approx(13.0)
+    assert meta["episodes_per_s"] == pytest.approx(30 / 13.0)
+    shards = sorted(f for f in os.listdir(out) if f.startswith("shard-"))
+    assert [float(np.load(os.path.join(out, f))["seconds"]) for f in shards] == [3.0, 5.0, 5.0]
+
+
 def test_faulty_episodes_are_recorded_and_skipped(tmp_path):
     broken = {lambda e: e < 2e4: "nan", lambda e: e > 5e5: "slip"}
     meta = data.generate(str(tmp_path / "d"), data.Generation(mode=2, impl="jax"), 40, envs=16, quiet=True,
