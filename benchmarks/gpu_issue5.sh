@@ -83,7 +83,7 @@ case "$1" in
     rc=$((rc | PIPESTATUS[0])) ;;
   iterations)
     timeout "$limit" python3 benchmarks/rollout_iterations.py "$root/iterations_$2" --envs "$2" \
-      --actors "${3:-mode2,expert,demonstrator,policy}" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -15
+      --actors "${3:-mode2,expert,demonstrator,policy,clone}" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -15
     rc=${PIPESTATUS[0]} ;;
   kernels)
     rc=0
