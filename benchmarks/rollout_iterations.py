@@ -68,9 +68,7 @@ def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str],
     from mjx_dlo import probes
     from mjx_dlo.active import ActiveConfig, Trainer
     from mjx_dlo.config import E_MAX, E_MIN
-    from mjx_dlo.env import physical_action
-
-    from mjx_dlo.env import ActiveProbe
+    from mjx_dlo.env import ActiveProbe, physical_action
 
     settings = SCENES[scene] if tolerance is None else dataclasses.replace(SCENES[scene], tolerance=tolerance)
     env = ActiveProbe(impl=impl, nworld=envs, scene=settings)
