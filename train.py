@@ -20,6 +20,7 @@ Bad input gets one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -111,11 +112,12 @@ def _preset(args) -> dict:
                          "drop --task, --episodes, --data and --sizes")
     if args.overwrite:
         raise UsageError("--preset continues its run; to start over, remove or change --out")
-    generation_envs = args.envs  # --envs, if given, is both batches
-    args.envs = args.envs or preset.envs
+    if args.envs:  # both batches; stages.json records the preset as run
+        preset = dataclasses.replace(preset, envs=args.envs, generation_envs=args.envs)
+    args.envs = preset.envs
     return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
                      _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
-                     quiet=args.quiet, data_root=args.data_root, generation_envs=generation_envs)
+                     quiet=args.quiet, data_root=args.data_root)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -54,13 +54,13 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
-              data_root: str | None = None, env=None, generation_envs: int | None = None) -> dict:
+              data_root: str | None = None, env=None) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
     kill-safe), the active stage gets what is left and pauses with a checkpoint. `env`
     replaces the active-perception environment (tests); `data_root` is where the datasets are
-    kept (default `out/modes/data`). `generation_envs` replaces the preset's generation batch.
+    kept (default `out/modes/data`).
     """
     from mjx_dlo import active, compare
 
@@ -71,8 +71,7 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     os.makedirs(out, exist_ok=True)
     modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
     modes = compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
-                                  envs=generation_envs or preset.generation_envs, data_root=data_root, quiet=quiet,
-                                  scene=active_config.scene)
+                                  envs=preset.generation_envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return write_stages(out, preset, modes_run, active_run, "paused", active_config.scene)
