@@ -58,7 +58,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
     p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
                    help="the physics of every episode: explicit_1ms (default) or implicit_2ms (half the steps; "
-                        "positions within 1 mm, derivatives in E rougher: README)")
+                        "positions within 1 mm, derivatives in E rougher: README); implicit_2ms_warp is "
+                        "implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
     p.add_argument("--batch-size", type=_positive(int), default=64)

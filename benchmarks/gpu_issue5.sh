@@ -16,6 +16,9 @@
 #   bash benchmarks/gpu_issue5.sh iterations ENVS [ACTORS]  every world's Newton iterations per physics step, the
 #                                                       scripts against training's actors, at ENVS worlds
 #                                                       (benchmarks/rollout_iterations.py, implicit_2ms, 4 s)
+#   [SCENES="A B"] bash benchmarks/gpu_issue5.sh training ENVS  joint training's cost (phases 1-2, compile,
+#                                                       one iteration) per scene (default implicit_2ms and
+#                                                       implicit_2ms_warp)
 #   bash benchmarks/gpu_issue5.sh kernels ENVS[,ENVS...]   the Newton fill and factorization kernels alone, MuJoCo
 #                                                       Warp's and mjx_dlo._warp_newton's (benchmarks/newton_kernels.py)
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
@@ -85,6 +88,17 @@ case "$1" in
     timeout "$limit" python3 benchmarks/rollout_iterations.py "$root/iterations_$2" --envs "$2" \
       --actors "${3:-mode2,expert,demonstrator,policy,clone}" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -15
     rc=${PIPESTATUS[0]} ;;
+  training)
+    # Joint training's cost (BC, pretraining, compile, one phase-3 iteration of ENVS episodes) in each
+    # scene of SCENES (default: implicit_2ms with Thomas in JAX, then with the Warp bending kernel),
+    # each an equal share of LIMIT.
+    rc=0; scenes=(${SCENES:-implicit_2ms implicit_2ms_warp})
+    for scene in "${scenes[@]}"; do
+      timeout "$((limit / ${#scenes[@]}))" python3 -m mjx_dlo bench --training --impl warp --scene "$scene" \
+        --envs "$2" --iterations 1 --out "$root/training.jsonl" 2>&1 | grep -v -e "iterations limit" -e "^Module" \
+        | tail -1
+      rc=$((rc | PIPESTATUS[0]))
+    done ;;
   kernels)
     rc=0
     for n in ${2//,/ }; do

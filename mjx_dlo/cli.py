@@ -150,7 +150,8 @@ def parser() -> argparse.ArgumentParser:
                           "faster than MJX)")
     gen.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
                      help="the physics: explicit_1ms (the scene of everything by default) or implicit_2ms "
-                          "(half the steps; positions within 1 mm, derivatives in E rougher: README)")
+                          "(half the steps; positions within 1 mm, derivatives in E rougher: README); "
+                          "implicit_2ms_warp is implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
     gen.add_argument("--max-slip-mm", type=_positive(float), default=5.0,
                      help="an episode whose grasped point slips more than this [mm] is rejected")
     gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")

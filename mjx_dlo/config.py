@@ -250,10 +250,11 @@ class Probe:
 
 CABLE = Cable()
 SCENE = Scene()
+_IMPLICIT_2MS = dataclasses.replace(SCENE, timestep=2e-3, bending_integration="implicit", finger_solref=(0.008, 1.0))
 SCENES = {
     "explicit_1ms": SCENE,
-    "implicit_2ms": dataclasses.replace(SCENE, timestep=2e-3, bending_integration="implicit",
-                                        finger_solref=(0.008, 1.0)),
+    "implicit_2ms": _IMPLICIT_2MS,
+    "implicit_2ms_warp": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp"),
 }
 """Named scenes a dataset, a training run or the paper preset can run in (`--scene`).
 explicit_1ms is the scene of everything by default. implicit_2ms takes half the physics steps
@@ -261,7 +262,11 @@ and keeps every tracked node within 1 mm of the C engine's 0.25 ms references in
 (README, "Implicit bending and the time step"; its fingers' 8 ms contacts keep the time
 constant above MuJoCo's 2-step floor); its episodes' derivatives with respect to E are rougher
 (18-40 % where explicit 1 ms is 4-10 %), so the identifiability, identification and probe-design
-tools keep explicit_1ms."""
+tools keep explicit_1ms. implicit_2ms_warp is implicit_2ms with its banded solve in one Warp kernel
+for all worlds (`bending_solver = "warp"`: the same physics but for float32 rounding, 57 kernel
+launches where Thomas in JAX has 1,196), so that a GPU can time the whole pipeline with it
+(`train.py --preset paper --scene implicit_2ms_warp`); on a CPU it is ~2x slower than Thomas, and
+its datasets are another scene's (the identity records the solver)."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
 

@@ -240,3 +240,22 @@ def test_the_warp_solve_refuses_float64(x64):
     with pytest.raises(TypeError, match="float32 only"):
         _warp_rod.thomas(jnp.eye(6, dtype=jnp.float64)[None], jnp.zeros((1, 6, 6), jnp.float64),
                          jnp.zeros((1, 6), jnp.float64))
+
+
+def test_the_warp_scene_is_implicit_2ms_with_the_warp_solve():
+    """`--scene implicit_2ms_warp` is implicit_2ms but for the banded solve's kernel: a whole Mode 2
+    episode of the stiffest cable in the C engine (float32 bending forces) keeps every tracked
+    node within 0.5 mm of implicit_2ms's (measured 0.17 mm; 1 mm is the scene's accuracy budget),
+    and differs from it once the grasp bends the rod (rounding, not the same arithmetic)."""
+    import dataclasses
+
+    from mjx_dlo.config import SCENES
+    from mjx_dlo.native import NativeSimulator
+
+    thomas, warp = SCENES["implicit_2ms"], SCENES["implicit_2ms_warp"]
+    assert (thomas.bending_solver, warp.bending_solver) == ("thomas", "warp")
+    assert dataclasses.replace(warp, bending_solver="thomas") == thomas
+    a, b = (NativeSimulator(scene=s).run(2, 1e6)["features"] for s in (thomas, warp))
+    assert a.shape == b.shape == (81, 75) and np.isfinite(b).all()
+    gap = np.abs(a - b).max()
+    assert 0 < gap < 5e-4, gap
