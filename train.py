@@ -24,7 +24,7 @@ import dataclasses
 import json
 import sys
 
-from mjx_dlo.cli import UsageError, _list, _Parser, _positive, mode_or_designed
+from mjx_dlo.cli import SCENE_HELP, UsageError, _list, _Parser, _positive, mode_or_designed
 from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
 from mjx_dlo.errors import InputError, RunError
 from mjx_dlo.preset import PRESETS
@@ -56,10 +56,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
     p.add_argument("--envs", type=_positive(int), help="parallel simulated episodes (default 256; a preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
-    p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
-                   help="the physics of every episode: explicit_1ms (default) or implicit_2ms (half the steps; "
-                        "positions within 1 mm, derivatives in E rougher: README); implicit_2ms_warp is "
-                        "implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
+    p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE, help=SCENE_HELP)
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
     p.add_argument("--batch-size", type=_positive(int), default=64)

@@ -118,6 +118,12 @@ def _atomic_write(path: str, write) -> None:
             os.remove(tmp)
 
 
+SCENE_HELP = ("the physics of every episode: explicit_1ms (the scene of everything by default) or implicit_2ms "
+              "(half the steps; positions within 1 mm, derivatives in E rougher: README); implicit_2ms_warp is "
+              "implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
+"""`--scene`'s help wherever a command runs episodes in a named scene (generate, train.py)."""
+
+
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m mjx_dlo", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -148,10 +154,7 @@ def parser() -> argparse.ArgumentParser:
     gen.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto",
                      help="auto: warp on a GPU, else native (C MuJoCo, one episode at a time: on a CPU "
                           "faster than MJX)")
-    gen.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
-                     help="the physics: explicit_1ms (the scene of everything by default) or implicit_2ms "
-                          "(half the steps; positions within 1 mm, derivatives in E rougher: README); "
-                          "implicit_2ms_warp is implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
+    gen.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE, help=SCENE_HELP)
     gen.add_argument("--max-slip-mm", type=_positive(float), default=5.0,
                      help="an episode whose grasped point slips more than this [mm] is rejected")
     gen.add_argument("--overwrite", action="store_true", help="delete an existing dataset in --out first")
