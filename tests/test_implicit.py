@@ -4,13 +4,15 @@ accuracy on a free rod in pure JAX (no MuJoCo), where explicit bending blows up.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mjx_dlo import _warp_rod, rod
-from mjx_dlo.config import CABLE
+from mjx_dlo.config import CABLE, SCENE, SCENES
 
 N = CABLE.segments
 L = CABLE.segment_length
@@ -186,7 +188,6 @@ def test_default_step_is_within_1_mm_of_the_reference():
     explicit 0.25 ms step on the stiffest cable (mjx_dlo.timestep; the sweep over every
     mode, E and step is benchmarks/timestep_accuracy.py)."""
     from mjx_dlo import timestep
-    from mjx_dlo.config import SCENE
 
     row = timestep.measure(2, 1e6, timestep.Setting(SCENE.timestep, SCENE.bending_integration))
     assert not row["diverged"]
@@ -247,9 +248,6 @@ def test_the_warp_scene_is_implicit_2ms_with_the_warp_solve():
     episode of the stiffest cable in the C engine (float32 bending forces) keeps every tracked
     node within 0.5 mm of implicit_2ms's (measured 0.17 mm; 1 mm is the scene's accuracy budget),
     and differs from it once the grasp bends the rod (rounding, not the same arithmetic)."""
-    import dataclasses
-
-    from mjx_dlo.config import SCENES
     from mjx_dlo.native import NativeSimulator
 
     thomas, warp = SCENES["implicit_2ms"], SCENES["implicit_2ms_warp"]
