@@ -8,6 +8,7 @@ mujoco or brax. One JSON line per (variant, envs): microseconds per batched call
 
 VARIANTS picks some of `VARIANTS`; HLO_DIR also saves each compiled variant's optimised HLO
 (`python benchmarks/hlo_launches.py DIR/NAME_ENVS.hlo.txt` counts its kernel launches).
+Exit status 1 when a variant's force disagrees with the dense solve's (its time is still printed).
 """
 
 from __future__ import annotations
@@ -31,6 +32,11 @@ I = np.pi * R**4 / 4
 REST = jnp.full(N, L)
 MASSES = jnp.full(N + 1, 1000.0 * np.pi * R**2 * L).at[jnp.array([0, N])].multiply(0.5)
 BETA, H = 2e-4, 2e-3
+
+
+AGREEMENT = 1e-5
+"""Largest relative difference (against the force's size) from the dense LU solve at which a
+variant counts as the same solve: float32 rounding is ~3e-7 here (one H200, 2026-12-19)."""
 
 
 def _dense_solve(x, v, ei, cholesky: bool):
@@ -106,12 +112,18 @@ if __name__ == "__main__":
     # Agreement of the variants on one batch, before timing them.
     x, v, ei = states(8)
     ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
+    wrong = []
     for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_warp", "implicit_block_thomas_lu",
               "implicit_dense_cholesky"):
         if n == "implicit_warp" and n not in names:  # the one variant that needs Warp (and mjx_dlo on the path)
             continue
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
-        print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err}), flush=True)
+        print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err, "agrees": err < AGREEMENT}), flush=True)
+        if not err < AGREEMENT:
+            wrong.append(n)
     for envs in sizes:
         for name in names:
             print(json.dumps(time_variant(name, envs)), flush=True)
+    if wrong:  # timed all the same, but a wrong solve's time is no evidence: say so in the status
+        print(f"implicit_solve.py: {', '.join(wrong)} disagree with the dense solve", file=sys.stderr)
+        sys.exit(1)

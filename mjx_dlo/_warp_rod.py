@@ -104,7 +104,12 @@ def thomas_worlds(diag: jax.Array, lower: jax.Array, rhs: jax.Array) -> jax.Arra
     """x (W, P, 6) for W worlds' block tridiagonal systems: diag, lower (W, P, 6, 6) float32 as
     `rod._pair_blocks` makes them (lower[:, 0] = 0, the super-diagonal lower[:, p+1]^T), rhs
     (W, P, 6)."""
-    x, _ = _solver()(diag, lower, rhs)
+    worlds, pairs = rhs.shape[:2]
+    # One thread per world: left to itself, `jax_kernel` launches over the first argument's
+    # whole (W, P) shape, and `wp.tid()` gives each of a world's P threads the same w, so P
+    # threads raced through one world's recursion (on the GPU, 0.54 relative error against a
+    # dense solve on one H200, README; on the CPU they run one after another and agree).
+    x, _ = _solver()(diag, lower, rhs, launch_dims=(worlds,), output_dims=(worlds, pairs))
     return x
 
 

@@ -237,6 +237,24 @@ def test_the_warp_solve_under_nested_vmap_and_grad():
 
 
 
+def test_the_warp_solve_launches_one_thread_per_world():
+    """The kernel is one thread per world. Warp's default launch is the first argument's whole
+    (worlds, pairs) shape, where every pair's thread runs its world's whole recursion: the same
+    answer on the CPU (one thread after another), a race on the GPU (0.54 relative error on
+    one H200). So the launch itself is checked, for two world counts under vmap."""
+    x = bent_rod(jax.random.key(12), dtype=jnp.float32)
+    v = jnp.zeros_like(x)
+    kernel = _warp_rod._solver()
+    for worlds in (3, 5):
+        stiffness = jnp.linspace(1e4, 1e6, worlds, dtype=jnp.float32) * CABLE.second_moment
+        first = kernel.launch_id
+        jax.jit(jax.vmap(lambda e: rod.implicit_bending_forces(x, v, e, REST, BETA, MASSES, 2e-3, solver="warp"))
+                ).lower(stiffness)
+        launches = [kernel.launch_descriptors[i].launch_dims for i in range(first, kernel.launch_id)]
+        # Tracing also calls the unbatched rule (one world) before vmap's rule folds the worlds.
+        assert (worlds,) in launches and set(launches) <= {(1,), (worlds,)}, launches
+
+
 def test_the_warp_solve_refuses_float64(x64):
     with pytest.raises(TypeError, match="float32 only"):
         _warp_rod.thomas(jnp.eye(6, dtype=jnp.float64)[None], jnp.zeros((1, 6, 6), jnp.float64),
