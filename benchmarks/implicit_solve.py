@@ -118,8 +118,9 @@ if __name__ == "__main__":
         if n == "implicit_warp" and n not in names:  # the one variant that needs Warp (and mjx_dlo on the path)
             continue
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
-        print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err, "agrees": err < AGREEMENT}), flush=True)
-        if not err < AGREEMENT:
+        agrees = err < AGREEMENT
+        print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err, "agrees": agrees}), flush=True)
+        if not agrees:
             wrong.append(n)
     for envs in sizes:
         for name in names:
