@@ -75,16 +75,17 @@ case "$1" in
       rc=$((rc | PIPESTATUS[0]))
     done ;;
   solve)
-    # The episodes first (the goal's measure), in all of LIMIT but 120 s; the solvers share one run,
-    # so their ratio is fair. (Two thirds of 540 s cut Thomas's run short on one H200, 2026-12-19: the
-    # Warp run's warm-up was 59 s and each 32,768-env run ~150 s; the install and the solve alone took 88 s.)
+    # The solve alone first (in 120 s): its agreement check says whether the episodes' Warp-kernel
+    # figures mean anything (0.54 off on one H200, 2026-12-19, before the launch fix). Then the
+    # episodes (the goal's measure) in the rest of LIMIT; the solvers share one run, so their ratio
+    # is fair (the Warp run's warm-up was 59 s and each 32,768-env run ~150 s on that H200).
     alone=120  # seconds kept for the solve alone
+    VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$alone" \
+      python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
+    rc=${PIPESTATUS[0]}
     timeout "$((limit - alone))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
       --bending-solver "${SOLVERS:-warp,thomas}" --envs "$2" --out "$root/solve_episode.jsonl" 2>&1 \
       | grep -v "iterations limit" | tail -3
-    rc=${PIPESTATUS[0]}
-    VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$alone" \
-      python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=$((rc | PIPESTATUS[0])) ;;
   iterations)
     timeout "$limit" python3 benchmarks/rollout_iterations.py "$root/iterations_$2" --envs "$2" \
