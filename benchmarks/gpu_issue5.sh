@@ -10,9 +10,10 @@
 #                                                       constraint rows at the old bound (1,246) and the exact one
 #   bash benchmarks/gpu_issue5.sh factorization ENVS     physics throughput (whole episodes) with MuJoCo Warp's dense
 #                                                       Newton factorization and mjx_dlo._warp_newton's structured one
-#   bash benchmarks/gpu_issue5.sh solve ENVS           implicit_2ms whole episodes with each bending solver
-#                                                       (SOLVERS, default warp,thomas), then the solve alone
-#                                                       at 4,096 and ENVS worlds (benchmarks/implicit_solve.py)
+#   bash benchmarks/gpu_issue5.sh solve ENVS           the bending solve alone at 4,096 and ENVS worlds with its
+#                                                       agreement check (benchmarks/implicit_solve.py), then
+#                                                       implicit_2ms whole episodes with each bending solver
+#                                                       (SOLVERS, default warp,thomas; warp only if it agreed)
 #   bash benchmarks/gpu_issue5.sh iterations ENVS [ACTORS]  every world's Newton iterations per physics step, the
 #                                                       scripts against training's actors, at ENVS worlds
 #                                                       (benchmarks/rollout_iterations.py, implicit_2ms, 4 s)
@@ -83,10 +84,19 @@ case "$1" in
     VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$alone" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=${PIPESTATUS[0]}
-    timeout "$((limit - alone))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
-      --bending-solver "${SOLVERS:-warp,thomas}" --envs "$2" --out "$root/solve_episode.jsonl" 2>&1 \
-      | grep -v "iterations limit" | tail -3
-    rc=$((rc | PIPESTATUS[0])) ;;
+    solvers=${SOLVERS:-warp,thomas}
+    # A Warp kernel that disagrees (or was never checked) gives episode figures that mean nothing.
+    if [[ ",$solvers," == *,warp,* ]] \
+      && ! grep -q '"check": "implicit_warp".*"agrees": true' "$root/implicit_solve.jsonl"; then
+      solvers=$(tr , '\n' <<< "$solvers" | grep -vx warp | paste -sd,)
+      echo "solve: the Warp kernel did not agree with the dense solve; episodes for: ${solvers:-none}"
+    fi
+    if [ -n "$solvers" ]; then
+      timeout "$((limit - alone))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
+        --bending-solver "$solvers" --envs "$2" --out "$root/solve_episode.jsonl" 2>&1 \
+        | grep -v "iterations limit" | tail -3
+      rc=$((rc | PIPESTATUS[0]))
+    fi ;;
   iterations)
     timeout "$limit" python3 benchmarks/rollout_iterations.py "$root/iterations_$2" --envs "$2" \
       --actors "${3:-mode2,expert,demonstrator,policy,clone}" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -15
