@@ -89,7 +89,7 @@ case "$1" in
     if [[ ",$solvers," == *,warp,* ]] \
       && ! grep -q '"check": "implicit_warp".*"agrees": true' "$root/implicit_solve.jsonl"; then
       solvers=$(tr , '\n' <<< "$solvers" | grep -vx warp | paste -sd,)
-      echo "solve: the Warp kernel did not agree with the dense solve; episodes for: ${solvers:-none}"
+      echo "solve: the Warp kernel's agreement check did not pass; episodes for: ${solvers:-none}"
     fi
     if [ -n "$solvers" ]; then
       timeout "$((limit - alone))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
