@@ -219,6 +219,9 @@ class Trainer:
             lambda p: ppo_losses.PPONetworkParams(policy=jax.tree.map(lambda _: "policy", p.policy),
                                                     value=jax.tree.map(lambda _: "value", p.value)))
         self.estimator_optimizer = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.estimator_lr))
+        # One compile: run eagerly, Flax's initialisers are ~170 small ones (a 2-core CPU: 16.9 s
+        # eagerly, 7.3 s jitted, tracing included; one of 184 leaves differs, by 7e-9, rounding).
+        self._init = jax.jit(self._fresh)
 
     # -- sharding ----------------------------------------------------------------------------
     def _spec(self, learner: Learner):
@@ -241,6 +244,10 @@ class Trainer:
 
     # -- state -------------------------------------------------------------------------------
     def init(self, key: jax.Array) -> Learner:
+        """A fresh Learner: networks, optimisers, statistics and an empty buffer."""
+        return self._init(key)
+
+    def _fresh(self, key: jax.Array) -> Learner:
         k_policy, k_value, k_est, key = jax.random.split(key, 4)
         agent = ppo_losses.PPONetworkParams(policy=self.network.policy_network.init(k_policy),
                                               value=self.network.value_network.init(k_value))

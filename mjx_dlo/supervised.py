@@ -100,10 +100,17 @@ class Trainer:
         self.model = model or StiffnessCNN()
         self.tx = optax.adam(config.lr)
         self._chunk = jax.jit(self._epochs)
+        # One compile: run eagerly, Flax's initialisers are dozens of small ones (a 2-core CPU:
+        # 5.5 s eagerly, 1.6 s jitted; the same values).
+        self._fresh = jax.jit(self._fresh_fit, static_argnums=1)
 
     def init(self, key, example: np.ndarray) -> Fit:
+        """A fresh Fit for episodes shaped like example's (its values are not read)."""
+        return self._fresh(key, tuple(example.shape[1:]))
+
+    def _fresh_fit(self, key, shape: tuple[int, ...]) -> Fit:
         init_key, key = jax.random.split(key)
-        variables = self.model.init(init_key, jnp.zeros((1, *example.shape[1:])), train=False)
+        variables = self.model.init(init_key, jnp.zeros((1, *shape)), train=False)
         params, stats = variables["params"], variables["batch_stats"]
         history = jnp.full((self.config.epochs, 3), jnp.nan)
         return Fit(params=params, batch_stats=stats, opt_state=self.tx.init(params), best_params=params,

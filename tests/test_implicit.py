@@ -232,7 +232,9 @@ def test_the_warp_solve_under_nested_vmap_and_grad():
     def energy(ei, solver):  # a scalar of the force, differentiated with respect to E I
         return jnp.sum(force(ei, solver) ** 2)
 
-    grads = [float(jax.grad(energy)(stiffness[0, 1], s)) for s in ("thomas", "warp")]
+    # Jitted: run eagerly, the Thomas solve's derivative is op-by-op compiles (27 s against 9 s).
+    grad = jax.jit(jax.grad(energy), static_argnums=1)
+    grads = [float(grad(stiffness[0, 1], s)) for s in ("thomas", "warp")]
     assert grads[0] != 0 and abs(grads[1] - grads[0]) < 1e-3 * abs(grads[0]), grads
 
 
