@@ -102,13 +102,13 @@ class Trainer:
         self._chunk = jax.jit(self._epochs)
         # One compile: run eagerly, Flax's initialisers are dozens of small ones (a 2-core CPU:
         # 5.5 s eagerly, 1.6 s jitted; the same values).
-        self._fresh = jax.jit(self._fresh_fit, static_argnums=1)
+        self._init = jax.jit(self._fresh, static_argnums=1)
 
     def init(self, key, example: np.ndarray) -> Fit:
         """A fresh Fit for episodes shaped like example's (its values are not read)."""
-        return self._fresh(key, tuple(example.shape[1:]))
+        return self._init(key, tuple(example.shape[1:]))
 
-    def _fresh_fit(self, key, shape: tuple[int, ...]) -> Fit:
+    def _fresh(self, key, shape: tuple[int, ...]) -> Fit:
         init_key, key = jax.random.split(key)
         variables = self.model.init(init_key, jnp.zeros((1, *shape)), train=False)
         params, stats = variables["params"], variables["batch_stats"]
