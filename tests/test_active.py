@@ -7,7 +7,8 @@ marked slow. Compiles dominate the cost, so one session-scoped run (`trained`) s
 tests; the resume scenario trains a second one of the same shapes. The in-process runs use
 one CPU device; `tests/sharded_check.py` trains on two (`XLA_FLAGS=
 --xla_force_host_platform_device_count=2`, which must be set before JAX starts, hence a
-subprocess: every other test keeps JAX's default single CPU device).
+subprocess: every other test keeps JAX's default single CPU device; it is marked slow, so
+`make test-all` runs it and `make test` does not).
 """
 
 from __future__ import annotations
@@ -194,6 +195,7 @@ def test_buffer_marks_exactly_its_zeroed_rows_invalid(trained):
     assert buf.valid[:48].sum() > 0 and not buf.valid[48:].any()
 
 
+@pytest.mark.slow  # 84-112 s on 2 cores, 50 s of it compiles no other test shares: in make test-all
 def test_training_is_data_parallel_over_two_devices():
     """tests/sharded_check.py in a process with two XLA host devices: parameters replicated
     and equal on both, the buffer split between them, the checkpoint restored with the same
