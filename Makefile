@@ -11,9 +11,10 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade pip
 
 # uv (from PyPI) resolves and downloads in parallel: a fresh install took 29 s, pip's 85 s, on 2
-# cores. The same versions either way; pip installs where uv cannot be had or fails.
+# cores. The same versions either way; pip installs where uv cannot be had or fails. uv is pinned
+# so that a new release cannot change how the project resolves unnoticed.
 install: $(PY)
-	($(PY) -m pip install --quiet uv && $(VENV)/bin/uv pip install --quiet --python $(PY) -e '.[test]') \
+	($(PY) -m pip install --quiet uv==0.13.15 && $(VENV)/bin/uv pip install --quiet --python $(PY) -e '.[test]') \
 	  || $(PY) -m pip install --quiet -e '.[test]'
 
 test: install
