@@ -3,7 +3,7 @@ under the scripted probes and under the actors of active training (issue 5, item
 
     python benchmarks/rollout_iterations.py OUT [--envs 16] [--seconds 4] [--scene implicit_2ms]
                                                [--impl warp] [--actors mode1,...,policy] [--seed 0]
-                                               [--tolerance 1e-6]
+                                               [--tolerance 1e-6] [--bc-std 0.2]
 
 Why: a batched solver (MuJoCo Warp, MJX) runs its Newton loop until the batch's slowest world
 has converged, so a physics step costs what its worst world needs, not the mean. The training
@@ -59,9 +59,10 @@ def _actors(text: str) -> list[str]:
 
 
 def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str], seed: int = 0,
-            tolerance: float | None = None, log=print) -> dict[str, np.ndarray]:
+            tolerance: float | None = None, bc_std: float | None = None, log=print) -> dict[str, np.ndarray]:
     """actor -> Newton iterations (envs, control steps, physics steps) of every world, in the
-    named scene with its solver tolerance replaced by `tolerance` if given."""
+    named scene with its solver tolerance replaced by `tolerance` if given, the clone's pre-tanh
+    std by `bc_std` (default `ActiveConfig.bc_std`)."""
     import jax
     import jax.numpy as jnp
 
@@ -89,6 +90,8 @@ def measure(envs: int, seconds: float, scene: str, impl: str, actors: list[str],
 
     config = ActiveConfig(envs=envs, episodes_per_update=envs, minibatch=envs, estimator_batch=envs, buffer=envs,
                           scene=scene)
+    if bc_std is not None:
+        config = dataclasses.replace(config, bc_std=bc_std)
     trainer = Trainer(env, config)
     dist = trainer.network.parametric_action_distribution
     key = jax.random.key(seed)
@@ -176,15 +179,20 @@ def main(argv=None) -> int:
     p.add_argument("--actors", type=_actors, default=list(ACTORS), help=f"comma-separated, of {', '.join(ACTORS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tolerance", type=_positive(float), default=None, help="solver tolerance (default: the scene's)")
+    p.add_argument("--bc-std", type=_positive(float), default=None,
+                   help="the clone actor's pre-tanh std (default: ActiveConfig.bc_std): how exploration's width "
+                        "drives the solver")
     args = p.parse_into_out(argv)
     if args is None:
         return 2
     scene = SCENES[args.scene]
-    its = measure(args.envs, args.seconds, args.scene, args.impl, args.actors, args.seed, args.tolerance)
+    its = measure(args.envs, args.seconds, args.scene, args.impl, args.actors, args.seed, args.tolerance, args.bc_std)
     rows = {name: summarise(x, scene.iterations, scene.control_hz) for name, x in its.items()}
     meta = {"envs": args.envs, "seconds": args.seconds, "scene": args.scene, "impl": args.impl, "seed": args.seed,
-            "limit": scene.iterations, "tolerance": args.tolerance or scene.tolerance}
+            "limit": scene.iterations, "tolerance": args.tolerance or scene.tolerance, "bc_std": args.bc_std}
     label = args.scene if args.tolerance is None else f"{args.scene}, tolerance {args.tolerance:g}"
+    if args.bc_std is not None:
+        label += f", clone std {args.bc_std:g}"
     text = table(rows, args.envs, label, args.impl, scene.iterations)
     # each file whole or not at all: a killed run leaves no table that looks finished
     _atomic_write(os.path.join(args.out, "iterations.npz"), lambda tmp: np.savez_compressed(tmp, **its))

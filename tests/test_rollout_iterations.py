@@ -30,11 +30,12 @@ def test_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert ri.main([]) == 2
     assert ri.main([str(tmp_path / "out"), "--envs", "0"]) == 2
     assert ri.main([str(tmp_path / "out"), "--actors", "mode1,mode9"]) == 2
+    assert ri.main([str(tmp_path / "out"), "--bc-std", "0"]) == 2
     assert ri._actors("clone,mode1") == ["clone", "mode1"]
     (tmp_path / "file").write_text("")
     assert ri.main([str(tmp_path / "file" / "out")]) == 2  # a directory under a file
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 4 and all(line.startswith("error: ") for line in err)
+    assert len(err) == 5 and all(line.startswith("error: ") for line in err)
     assert not (tmp_path / "out").exists()
 
 
