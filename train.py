@@ -67,6 +67,9 @@ def parser() -> argparse.ArgumentParser:
                    help="active: phase-3 episodes between checkpoints")
     p.add_argument("--episodes-per-update", type=_positive(int), default=32,
                    help="active: episodes per PPO update (paper: 32); --envs must be a multiple")
+    p.add_argument("--bc-std", type=_positive(float),
+                   help="active, preset: the exploration std (pre-tanh) behaviour cloning leaves the policy with "
+                        "(default 0.2); a narrower one makes training's physics cheaper (README, rollout_iterations)")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "
                         "many seconds")
@@ -88,9 +91,10 @@ def _active_config(args, episodes: int):
                          "use auto, jax or warp")
     from mjx_dlo.active import ActiveConfig
 
+    optional = {"bc_std": args.bc_std} if args.bc_std is not None else {}  # else ActiveConfig's own default
     return ActiveConfig(envs=args.envs or 256, episodes=episodes, seed=args.seed,
                         checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
-                        scene=args.scene)
+                        scene=args.scene, **optional)
 
 
 def _active(args) -> dict:

@@ -143,6 +143,8 @@ class ActiveConfig:
                      "estimator_batch", "episodes_per_update", "epochs", "minibatch", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name} must be at least 1")
+        if not self.bc_std > 0:
+            raise InputError(f"bc_std must be positive (got {self.bc_std})")
         if self.envs % self.episodes_per_update:
             raise InputError(f"--envs {self.envs} is not a multiple of the episodes per PPO update "
                              f"({self.episodes_per_update}); pick a multiple or pass --episodes-per-update")

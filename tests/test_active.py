@@ -417,6 +417,8 @@ def test_active_config_validates_and_derives():
         active.ActiveConfig(minibatch=0)
     with pytest.raises(InputError, match="unknown scene 'fast'"):
         active.ActiveConfig(scene="fast")
+    with pytest.raises(InputError, match="bc_std"):
+        active.ActiveConfig(bc_std=0.0)
     # The default scene stays out of run.json (runs made before named scenes still resume);
     # another one is part of what a resumed run must agree on.
     assert "scene" not in active.config_spec(active.ActiveConfig())
@@ -446,7 +448,14 @@ def test_train_cli_refuses_bad_active_settings(tmp_path, capsys):
     assert train_cli.main(["--impl", "native", "--out", str(out)]) == 2
     lines = _stderr_lines(capsys.readouterr().err)
     assert len(lines) == 1 and lines[0].startswith("error:") and "native" in lines[0]
+    assert train_cli.main(["--bc-std", "0", "--out", str(out)]) == 2
+    lines = _stderr_lines(capsys.readouterr().err)
+    assert len(lines) == 1 and lines[0].startswith("error:") and "--bc-std" in lines[0]
     assert not out.exists()
+    # --bc-std reaches the config (and so run.json, which a resumed run must match); unset, the default
+    args = train_cli.parser().parse_args(["--bc-std", "0.05"])
+    assert train_cli._active_config(args, 64).bc_std == 0.05
+    assert train_cli._active_config(train_cli.parser().parse_args([]), 64).bc_std == active.ActiveConfig().bc_std
 
 
 def test_eval_cli_refuses_bad_input(trained, tmp_path, capsys):
