@@ -17,9 +17,10 @@
 #   bash benchmarks/gpu_issue5.sh iterations ENVS [ACTORS]  every world's Newton iterations per physics step, the
 #                                                       scripts against training's actors, at ENVS worlds
 #                                                       (benchmarks/rollout_iterations.py, implicit_2ms, 4 s)
-#   [SCENES="A B"] bash benchmarks/gpu_issue5.sh training ENVS  joint training's cost (phases 1-2, compile,
-#                                                       one iteration) per scene (default implicit_2ms and
-#                                                       implicit_2ms_warp)
+#   [SCENES="A B"] [BC_STD=0.2,0.05] bash benchmarks/gpu_issue5.sh training ENVS  joint training's cost
+#                                                       (phases 1-2, compile, one iteration) per scene (default
+#                                                       implicit_2ms and implicit_2ms_warp) and per exploration
+#                                                       std after cloning (default ActiveConfig's)
 #   bash benchmarks/gpu_issue5.sh kernels ENVS[,ENVS...]   the Newton fill and factorization kernels alone, MuJoCo
 #                                                       Warp's and mjx_dlo._warp_newton's (benchmarks/newton_kernels.py)
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
@@ -104,12 +105,12 @@ case "$1" in
   training)
     # Joint training's cost (BC, pretraining, compile, one phase-3 iteration of ENVS episodes) in each
     # scene of SCENES (default: implicit_2ms with Thomas in JAX, then with the Warp bending kernel),
-    # each an equal share of LIMIT.
+    # each an equal share of LIMIT; BC_STD (e.g. 0.2,0.05): each of those widths in every scene's share.
     rc=0; scenes=(${SCENES:-implicit_2ms implicit_2ms_warp})
     for scene in "${scenes[@]}"; do
       timeout "$((limit / ${#scenes[@]}))" python3 -m mjx_dlo bench --training --impl warp --scene "$scene" \
-        --envs "$2" --iterations 1 --out "$root/training.jsonl" 2>&1 | grep -v -e "iterations limit" -e "^Module" \
-        | tail -1
+        --envs "$2" --iterations 1 ${BC_STD:+--bc-std "$BC_STD"} --out "$root/training.jsonl" 2>&1 \
+        | grep -v -e "iterations limit" -e "^Module" | tail -n "$(( $(tr -cd , <<< "${BC_STD:-x}" | wc -c) + 1 ))"
       rc=$((rc | PIPESTATUS[0]))
     done ;;
   kernels)

@@ -7,6 +7,7 @@ Bad input gets one line on stderr and exit status 2, and leaves no output file b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -196,6 +197,9 @@ def parser() -> argparse.ArgumentParser:
     bench.add_argument("--training", action="store_true",
                        help="instead: active-perception training episodes/s end to end (a short run per --envs)")
     bench.add_argument("--iterations", type=_positive(int), default=2, help="--training: phase-3 iterations")
+    bench.add_argument("--bc-std", type=_list(_positive(float)),
+                       help="--training: the policy's exploration std after cloning, e.g. 0.2,0.05 (default "
+                            "ActiveConfig.bc_std): the training rollout's solver work grows with it")
     bench.add_argument("--out", help="also append the JSON lines to this file")
 
     ident = sub.add_parser("identifiability",
@@ -420,7 +424,8 @@ def bench(args) -> dict:
     runs = []
     base = SCENES[args.scene]
     if args.training:
-        configs = [dict(envs=n, impl=impl) for impl in args.impl for n in args.envs]
+        configs = [dict(envs=n, impl=impl, bc_std=std) for impl in args.impl for std in args.bc_std or (None,)
+                   for n in args.envs]
     else:
         configs = [dict(envs=n, impl=impl, bending=b, timestep=dt * 1e-3, jacobian=j, tolerance=tol, factorization=fz,
                         finger_solref=tc * 1e-3, bending_solver=bs)
@@ -452,8 +457,6 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     Jacobian layout, solver tolerance, finger contacts' time constant [s] and implicit bending's
     banded solver; `njmax` MuJoCo Warp's constraint rows per world and
     `factorization` its Newton factorization (both `Simulator`'s)."""
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
 
@@ -497,21 +500,24 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
     }
 
 
-def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_SCENE) -> dict:
+def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_SCENE,
+                   bc_std: float | None = None) -> dict:
     """Active-perception training, end to end (phases 1-2, compile, `iterations` phase-3
-    iterations of `envs` episodes) in `scene` (a `config.SCENES` name), in a temporary run
-    directory."""
+    iterations of `envs` episodes) in `scene` (a `config.SCENES` name), with the cloned
+    policy's exploration std `bc_std` (default `ActiveConfig`'s), in a temporary run directory."""
     import jax
 
     from mjx_dlo.active import ActiveConfig, train
 
+    config = ActiveConfig(envs=envs, episodes=envs * iterations, scene=scene)
+    if bc_std is not None:
+        config = dataclasses.replace(config, bc_std=bc_std)
     with tempfile.TemporaryDirectory() as run:
         t0 = time.perf_counter()
-        summary = train(os.path.join(run, "bench"), ActiveConfig(envs=envs, episodes=envs * iterations, scene=scene),
-                        impl=impl, quiet=True, eval_episodes=0)
+        summary = train(os.path.join(run, "bench"), config, impl=impl, quiet=True, eval_episodes=0)
         wall = time.perf_counter() - t0
-    return {"what": "training", "envs": envs, "impl": impl, "scene": scene, "iterations": iterations,
-            "episodes": summary["episodes"], "end_to_end_s": wall, "seconds": summary["seconds"],
+    return {"what": "training", "envs": envs, "impl": impl, "scene": scene, "bc_std": config.bc_std,
+            "iterations": iterations, "episodes": summary["episodes"], "end_to_end_s": wall, "seconds": summary["seconds"],
             **{k: summary.get(k) for k in ("episodes_per_s", "episodes_per_s_end_to_end", "env_steps_per_s",
                                            "physics_steps_per_s")}, "device": str(jax.devices()[0])}
 

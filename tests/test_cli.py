@@ -80,6 +80,25 @@ def test_unknown_command_and_bad_bench_args():
     assert cli.main(["bench", "--factorization", "dense,sparse"]) == 2
     assert cli.main(["bench", "--impl", "gpu"]) == 2
     assert cli.main(["bench", "--out", "/nonexistent/dir/bench.jsonl", "--envs", "1"]) == 2
+    assert cli.main(["bench", "--training", "--bc-std", "0.2,0"]) == 2
+
+
+def test_bench_training_runs_each_exploration_width(monkeypatch):
+    """`bench --training --bc-std a,b` trains once per width with it in the config, and says so."""
+    from mjx_dlo import active
+
+    seen = []
+
+    def train(run, config, **kwargs):
+        seen.append(config.bc_std)
+        return {"episodes": config.episodes, "seconds": {}}
+
+    monkeypatch.setattr(active, "train", train)
+    runs = cli.bench(cli.parser().parse_args(["bench", "--training", "--envs", "32", "--iterations", "1",
+                                              "--bc-std", "0.2,0.05"]))["runs"]
+    assert seen == [0.2, 0.05] and [r["bc_std"] for r in runs] == [0.2, 0.05]
+    cli.bench(cli.parser().parse_args(["bench", "--training", "--envs", "32", "--iterations", "1"]))
+    assert seen[-1] == active.ActiveConfig().bc_std
 
 
 def test_simulate_writes_the_episode(tmp_path, native_episodes, capsys):
