@@ -517,7 +517,8 @@ def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_S
         summary = train(os.path.join(run, "bench"), config, impl=impl, quiet=True, eval_episodes=0)
         wall = time.perf_counter() - t0
     return {"what": "training", "envs": envs, "impl": impl, "scene": scene, "bc_std": config.bc_std,
-            "iterations": iterations, "episodes": summary["episodes"], "end_to_end_s": wall, "seconds": summary["seconds"],
+            "iterations": iterations, "episodes": summary["episodes"], "end_to_end_s": wall,
+            "seconds": summary["seconds"],
             **{k: summary.get(k) for k in ("episodes_per_s", "episodes_per_s_end_to_end", "env_steps_per_s",
                                            "physics_steps_per_s")}, "device": str(jax.devices()[0])}
 
