@@ -69,7 +69,8 @@ def parser() -> argparse.ArgumentParser:
                    help="active: episodes per PPO update (paper: 32); --envs must be a multiple")
     p.add_argument("--bc-std", type=_positive(float),
                    help="active, preset: the exploration std (pre-tanh) behaviour cloning leaves the policy with "
-                        "(default 0.2); a narrower one makes training's physics cheaper (README, rollout_iterations)")
+                        "(default: ActiveConfig.bc_std); a narrower one makes training's physics cheaper "
+                        "(README, rollout_iterations)")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "
                         "many seconds")

@@ -106,11 +106,11 @@ case "$1" in
     # Joint training's cost (BC, pretraining, compile, one phase-3 iteration of ENVS episodes) in each
     # scene of SCENES (default: implicit_2ms with Thomas in JAX, then with the Warp bending kernel),
     # each an equal share of LIMIT; BC_STD (e.g. 0.2,0.05): each of those widths in every scene's share.
-    rc=0; scenes=(${SCENES:-implicit_2ms implicit_2ms_warp})
+    rc=0; scenes=(${SCENES:-implicit_2ms implicit_2ms_warp}); widths=(${BC_STD//,/ })
     for scene in "${scenes[@]}"; do
       timeout "$((limit / ${#scenes[@]}))" python3 -m mjx_dlo bench --training --impl warp --scene "$scene" \
         --envs "$2" --iterations 1 ${BC_STD:+--bc-std "$BC_STD"} --out "$root/training.jsonl" 2>&1 \
-        | grep -v -e "iterations limit" -e "^Module" | tail -n "$(( $(tr -cd , <<< "${BC_STD:-x}" | wc -c) + 1 ))"
+        | grep -v -e "iterations limit" -e "^Module" | tail -n "$(( ${#widths[@]} > 1 ? ${#widths[@]} : 1 ))"
       rc=$((rc | PIPESTATUS[0]))
     done ;;
   kernels)
