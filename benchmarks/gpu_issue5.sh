@@ -81,8 +81,10 @@ case "$1" in
     # figures mean anything (0.54 off on one H200, 2026-12-19, before the launch fix). Then the
     # episodes (the goal's measure) in the rest of LIMIT; the solvers share one run, so their ratio
     # is fair (the Warp run's warm-up was 59 s and each 32,768-env run ~150 s on that H200).
+    # hessian_only and hessian_local_only split the implicit forces into the band and the rest;
+    # cyclic reduction is left out (slower than Thomas at 32,768 worlds on one H200, 2026-12-19).
     alone=120  # seconds kept for the solve alone
-    VARIANTS=explicit,implicit_block_thomas,implicit_cyclic_reduction,implicit_warp timeout "$alone" \
+    VARIANTS=explicit,hessian_only,hessian_local_only,implicit_block_thomas,implicit_warp timeout "$alone" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=${PIPESTATUS[0]}
     solvers=${SOLVERS:-warp,thomas}

@@ -62,9 +62,29 @@ def _library_blocks(x, v, ei):
         rod._solve_small = original
 
 
+def _local_band(x, ei, rest):
+    """The exact band of `rod.banded_hessian` from each hinge's own 9 x 9 Hessian (jax.hessian of
+    its term of V, vmapped over the n - 1 hinges) added into the band by static slices: a
+    candidate for the GPU (the same work as the 15 coloured products on this CPU, 2026-12-21)."""
+    n1 = x.shape[0]
+    weights = ei / (rest[:-1] + rest[1:])
+
+    def term(triple, w):  # vertices e, e + 1, e + 2 of hinge e
+        kb = rod.curvature_binormals(triple)[0]
+        return w * jnp.sum(kb * kb)
+
+    triples = jnp.stack([x[:-2], x[1:-1], x[2:]], axis=1)
+    local = jax.vmap(jax.hessian(term))(triples, weights).transpose(0, 1, 3, 2, 4)  # [hinge, a, b, axis a, axis b]
+    padded = jnp.pad(local, ((2, 2),) + ((0, 0),) * 4)  # vertex i's hinge with it at place a is i - a
+    band = [sum(padded[2 - a:2 - a + n1, a, a + d - 2] for a in range(3) if 0 <= a + d - 2 < 3)
+            for d in range(2 * rod.BAND + 1)]
+    return jnp.stack(band, axis=1)
+
+
 VARIANTS = {
     "explicit": lambda x, v, ei: rod.bending_forces(x, v, ei, REST, BETA),
     "hessian_only": lambda x, v, ei: rod.banded_hessian(x, ei, REST)[1],
+    "hessian_local_only": lambda x, v, ei: _local_band(x, ei, REST),
     "gauss_newton_only": lambda x, v, ei: rod.gauss_newton_band(x, ei, REST)[1],
     "implicit_block_thomas": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H),
     "implicit_cyclic_reduction": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
@@ -122,6 +142,12 @@ if __name__ == "__main__":
         print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err, "agrees": agrees}), flush=True)
         if not agrees:
             wrong.append(n)
+    band = jax.vmap(VARIANTS["hessian_only"])(x, v, ei)
+    err = float(jnp.abs(jax.vmap(VARIANTS["hessian_local_only"])(x, v, ei) - band).max() / jnp.abs(band).max())
+    print(json.dumps({"check": "hessian_local_only", "max_rel_diff_to_hessian_only": err, "agrees": err < AGREEMENT}),
+          flush=True)
+    if err >= AGREEMENT:
+        wrong.append("hessian_local_only")
     for envs in sizes:
         for name in names:
             print(json.dumps(time_variant(name, envs)), flush=True)

@@ -14,6 +14,8 @@ import pytest
 from mjx_dlo import _warp_rod, rod
 from mjx_dlo.config import CABLE, SCENE, SCENES
 
+from conftest import benchmark_script
+
 N = CABLE.segments
 L = CABLE.segment_length
 REST = jnp.full(N, L)
@@ -70,6 +72,18 @@ def test_banded_hessian_is_the_dense_hessian(x64, seed):
     assert np.linalg.eigvalsh(np.asarray(rod.band_to_dense(band_gn))).min() > -1e-9 * scale
     v = jax.random.normal(jax.random.key(seed + 10), x.shape, jnp.float64)
     assert float(jnp.abs(rod.band_matvec(band, v) - (dense @ v.reshape(-1)).reshape(-1, 3)).max()) < 1e-10 * scale
+
+
+def test_the_benchmarks_per_hinge_band_is_the_dense_hessian(x64):
+    """benchmarks/implicit_solve.py's candidate band (each hinge's own 9 x 9 Hessian, added by
+    slices) is the Hessian, so its GPU time stands for the same work as `rod.banded_hessian`'s."""
+    local_band = benchmark_script("implicit_solve")._local_band
+    x = bent_rod(jax.random.key(3), dtype=jnp.float64)
+    ei = 1e5 * CABLE.second_moment
+    dense = dense_hessian(x, ei, REST).reshape(3 * (N + 1), 3 * (N + 1))
+    band = jax.jit(local_band)(x, ei, REST)
+    assert band.shape == banded_hessian(x, ei, REST)[1].shape
+    assert float(jnp.abs(rod.band_to_dense(band) - dense).max()) < 1e-10 * float(jnp.abs(dense).max())
 
 
 @pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if s != "warp"])  # warp: float32 only, below
