@@ -81,10 +81,11 @@ case "$1" in
     # figures mean anything (0.54 off on one H200, 2026-12-19, before the launch fix). Then the
     # episodes (the goal's measure) in the rest of LIMIT; the solvers share one run, so their ratio
     # is fair (the Warp run's warm-up was 59 s and each 32,768-env run ~150 s on that H200).
-    # hessian_only and hessian_local_only split the implicit forces into the band and the rest;
-    # cyclic reduction is left out (slower than Thomas at 32,768 worlds on one H200, 2026-12-19).
+    # The band alone, closed-form (hessian_only) and as the 15 autodiff products it replaced, and
+    # Thomas with each; cyclic reduction is left out (slower than Thomas at 32,768 worlds, one H200).
     alone=120  # seconds kept for the solve alone
-    VARIANTS=explicit,hessian_only,hessian_local_only,implicit_block_thomas,implicit_warp timeout "$alone" \
+    variants=explicit,hessian_only,hessian_products_only,implicit_block_thomas,implicit_block_thomas_products
+    VARIANTS=$variants,implicit_warp timeout "$alone" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=${PIPESTATUS[0]}
     solvers=${SOLVERS:-warp,thomas}

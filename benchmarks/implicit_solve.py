@@ -62,29 +62,38 @@ def _library_blocks(x, v, ei):
         rod._solve_small = original
 
 
-def _local_band(x, ei, rest):
-    """The exact band of `rod.banded_hessian` from each hinge's own 9 x 9 Hessian (jax.hessian of
-    its term of V, vmapped over the n - 1 hinges) added into the band by static slices: a
-    candidate for the GPU (the same work as the 15 coloured products on this CPU, 2026-12-21)."""
-    n1 = x.shape[0]
-    weights = ei / (rest[:-1] + rest[1:])
+def _product_band(x, ei, rest):
+    """grad V and the exact band as `rod.banded_hessian` made them until 2026-12-21: 15
+    Hessian-vector products of autodiff, vertices coloured by i mod 5 (no two of a colour
+    within 2 of each other), one product per colour and axis, so every row of a product
+    holds exactly one column of its band."""
+    n1, width = x.shape[0], 2 * rod.BAND + 1
+    colour = jnp.arange(n1) % width
+    tangents = (colour[None, :, None, None] == jnp.arange(width)[:, None, None, None]) * jnp.eye(3)[None, None]
+    tangents = tangents.transpose(0, 3, 1, 2).reshape(width * 3, n1, 3).astype(x.dtype)  # (15, n+1, 3)
+    g, hvp = jax.linearize(lambda y: jax.grad(rod.bending_energy)(y, ei, rest), x)
+    products = jax.vmap(hvp)(tangents).reshape(width, 3, n1, 3)  # [colour, column axis, row, row axis]
+    rows = jnp.arange(n1)[:, None]
+    cols = rows + jnp.arange(width)[None, :] - rod.BAND  # (n+1, 5)
+    picked = products[cols % width, :, rows, :]  # (n+1, 5, column axis, row axis)
+    valid = ((cols >= 0) & (cols < n1))[..., None, None]
+    return g, jnp.where(valid, picked.swapaxes(-1, -2), 0.0)
 
-    def term(triple, w):  # vertices e, e + 1, e + 2 of hinge e
-        kb = rod.curvature_binormals(triple)[0]
-        return w * jnp.sum(kb * kb)
 
-    triples = jnp.stack([x[:-2], x[1:-1], x[2:]], axis=1)
-    local = jax.vmap(jax.hessian(term))(triples, weights).transpose(0, 1, 3, 2, 4)  # [hinge, a, b, axis a, axis b]
-    padded = jnp.pad(local, ((2, 2),) + ((0, 0),) * 4)  # vertex i's hinge with it at place a is i - a
-    band = [sum(padded[2 - a:2 - a + n1, a, a + d - 2] for a in range(3) if 0 <= a + d - 2 < 3)
-            for d in range(2 * rod.BAND + 1)]
-    return jnp.stack(band, axis=1)
+def _with_product_band(x, v, ei):
+    """The implicit force (block Thomas) with `_product_band` for the band."""
+    original = rod.banded_hessian
+    rod.banded_hessian = _product_band
+    try:
+        return rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H)
+    finally:
+        rod.banded_hessian = original
 
 
 VARIANTS = {
     "explicit": lambda x, v, ei: rod.bending_forces(x, v, ei, REST, BETA),
     "hessian_only": lambda x, v, ei: rod.banded_hessian(x, ei, REST)[1],
-    "hessian_local_only": lambda x, v, ei: _local_band(x, ei, REST),
+    "hessian_products_only": lambda x, v, ei: _product_band(x, ei, REST)[1],
     "gauss_newton_only": lambda x, v, ei: rod.gauss_newton_band(x, ei, REST)[1],
     "implicit_block_thomas": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H),
     "implicit_cyclic_reduction": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
@@ -93,6 +102,7 @@ VARIANTS = {
     "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                           "gauss_newton"),
     "implicit_block_thomas_lu": _library_blocks,
+    "implicit_block_thomas_products": _with_product_band,
     "implicit_dense_lu": lambda x, v, ei: _dense_solve(x, v, ei, False),
     "implicit_dense_cholesky": lambda x, v, ei: _dense_solve(x, v, ei, True),
 }
@@ -134,7 +144,7 @@ if __name__ == "__main__":
     ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
     wrong = []
     for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_warp", "implicit_block_thomas_lu",
-              "implicit_dense_cholesky"):
+              "implicit_block_thomas_products", "implicit_dense_cholesky"):
         if n == "implicit_warp" and n not in names:  # the one variant that needs Warp (and mjx_dlo on the path)
             continue
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
@@ -142,12 +152,6 @@ if __name__ == "__main__":
         print(json.dumps({"check": n, "max_rel_diff_to_dense_lu": err, "agrees": agrees}), flush=True)
         if not agrees:
             wrong.append(n)
-    band = jax.vmap(VARIANTS["hessian_only"])(x, v, ei)
-    err = float(jnp.abs(jax.vmap(VARIANTS["hessian_local_only"])(x, v, ei) - band).max() / jnp.abs(band).max())
-    print(json.dumps({"check": "hessian_local_only", "max_rel_diff_to_hessian_only": err, "agrees": err < AGREEMENT}),
-          flush=True)
-    if err >= AGREEMENT:
-        wrong.append("hessian_local_only")
     for envs in sizes:
         for name in names:
             print(json.dumps(time_variant(name, envs)), flush=True)

@@ -80,30 +80,69 @@ BAND = 2
 """Half bandwidth of K in vertices."""
 
 
-def bending_gradient(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array) -> jax.Array:
-    return jax.grad(bending_energy)(x, bending_stiffness, rest_lengths)
-
-
 def banded_hessian(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array):
     """grad V (n+1, 3) and the exact Hessian in band form (n+1, 5, 3, 3), where
-    band[i, d] = d^2 V / dx_i dx_{i+d-2} (zero where i+d-2 is off the rod).
+    band[i, d] = d^2 V / dx_i dx_{i+d-2} (zero where i+d-2 is off the rod), in closed form.
 
-    15 Hessian-vector products instead of a dense Hessian's 3 (n+1): vertices coloured by
-    i mod 5 (no two of a colour within 2 of each other), one product per colour and axis,
-    so every row of a product holds exactly one column of its band.
+    Hinge e's term is w |kb|^2 = 4 w (p - q) / (p + q) with a, b its two edges, p = |a||b|
+    and q = a.b (since |a x b|^2 = p^2 - q^2), so its gradient and Hessian in (a, b) follow
+    from f(p, q) by the chain rule through p and q, whose own Hessians are two projections
+    and an identity; a = x_{e+1} - x_e and b = x_{e+2} - x_{e+1} map them onto the three
+    vertices. The gradient is written through a x b (no difference of nearly equal p and q).
+    Tests compare both with `jax.grad` and `jax.hessian` of `bending_energy`; it replaced 15
+    Hessian-vector products of autodiff (vertices coloured by i mod 5), 4.9x slower on the
+    CPU at 4,096 rods (2026-12-21, `benchmarks/implicit_solve.py`, which keeps them).
     """
-    n1 = x.shape[0]
-    width = 2 * BAND + 1
-    colour = jnp.arange(n1) % width
-    tangents = (colour[None, :, None, None] == jnp.arange(width)[:, None, None, None]) * jnp.eye(3)[None, None]
-    tangents = tangents.transpose(0, 3, 1, 2).reshape(width * 3, n1, 3).astype(x.dtype)  # (15, n+1, 3)
-    g, hvp = jax.linearize(lambda y: bending_gradient(y, bending_stiffness, rest_lengths), x)
-    products = jax.vmap(hvp)(tangents).reshape(width, 3, n1, 3)  # [colour, column axis, row, row axis]
-    rows = jnp.arange(n1)[:, None]
-    cols = rows + jnp.arange(width)[None, :] - BAND  # (n+1, 5)
-    picked = products[cols % width, :, rows, :]  # (n+1, 5, column axis, row axis)
-    valid = ((cols >= 0) & (cols < n1))[..., None, None]
-    return g, jnp.where(valid, picked.swapaxes(-1, -2), 0.0)
+    weight = bending_stiffness / (rest_lengths[:-1] + rest_lengths[1:])  # (n-1,)
+    a, b = x[1:-1] - x[:-2], x[2:] - x[1:-1]
+    la, lb = jnp.linalg.norm(a, axis=-1), jnp.linalg.norm(b, axis=-1)
+    p, q = la * lb, jnp.sum(a * b, axis=-1)
+    c = jnp.cross(a, b)
+    s = p + q
+    # f = 4 w (p - q) / s and its derivatives in p and q (p - q = |c|^2 / s).
+    fp, fq = 8 * weight * q / s**2, -8 * weight * p / s**2
+    fpp, fqq, fpq = -16 * weight * q / s**3, 16 * weight * p / s**3, 8 * weight * jnp.sum(c * c, -1) / s**4
+    ga = (8 * weight * lb / (la * s**2))[:, None] * jnp.cross(a, c)
+    gb = -(8 * weight * la / (lb * s**2))[:, None] * jnp.cross(b, c)
+    ua, ub = a / la[:, None], b / lb[:, None]
+    pa, pb = lb[:, None] * ua, la[:, None] * ub  # grad p; grad q is (b, a)
+
+    def outer(u, w):
+        return u[:, :, None] * w[:, None, :]
+
+    def col(k):
+        return k[:, None, None]
+
+    def chain(px, py, qx, qy):  # the (p, q) second-derivative part of d^2 f / dx dy
+        return col(fpp) * outer(px, py) + col(fqq) * outer(qx, qy) + col(fpq) * (outer(px, qy) + outer(qx, py))
+
+    eye = jnp.eye(3, dtype=x.dtype)
+    haa = chain(pa, pa, b, b) + col(fp * lb / la) * (eye - outer(ua, ua))
+    hbb = chain(pb, pb, a, a) + col(fp * la / lb) * (eye - outer(ub, ub))
+    hab = chain(pa, pb, b, a) + col(fp) * outer(ua, ub) + col(fq) * eye
+    hba = hab.swapaxes(-1, -2)
+    # Vertex e moves a by -dx, vertex e+1 moves a by +dx and b by -dx, vertex e+2 moves b by +dx.
+    local = [[haa, hab - haa, -hab],
+             [hba - haa, haa - hab - hba + hbb, hab - hbb],
+             [-hba, hba - hbb, hbb]]
+    return _hinge_sum([-ga, ga - gb, gb], x.shape[0]), _hinge_band(local, x.shape[0])
+
+
+def _hinge_sum(local: list, n1: int) -> jax.Array:
+    """Per-vertex sums (n+1, ...) of per-hinge terms: local[k] (n-1, ...) belongs to vertex e+k."""
+    return sum(_shifted(local[k], k, n1) for k in range(3))
+
+
+def _hinge_band(local: list, n1: int) -> jax.Array:
+    """The band (n+1, 5, 3, 3) of per-hinge blocks: local[k][m] (n-1, 3, 3) couples vertices
+    e+k and e+m of hinge e."""
+    return jnp.stack([sum(_shifted(local[k][k + d - BAND], k, n1) for k in range(3) if 0 <= k + d - BAND < 3)
+                      for d in range(2 * BAND + 1)], axis=1)
+
+
+def _shifted(t: jax.Array, k: int, n1: int) -> jax.Array:
+    """t (n-1, ...) of hinges e placed at rows e+k of an (n+1, ...) array, zero elsewhere."""
+    return jnp.pad(t, ((k, n1 - t.shape[0] - k),) + ((0, 0),) * (t.ndim - 1))
 
 
 def gauss_newton_band(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax.Array):

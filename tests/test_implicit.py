@@ -74,16 +74,16 @@ def test_banded_hessian_is_the_dense_hessian(x64, seed):
     assert float(jnp.abs(rod.band_matvec(band, v) - (dense @ v.reshape(-1)).reshape(-1, 3)).max()) < 1e-10 * scale
 
 
-def test_the_benchmarks_per_hinge_band_is_the_dense_hessian(x64):
-    """benchmarks/implicit_solve.py's candidate band (each hinge's own 9 x 9 Hessian, added by
-    slices) is the Hessian, so its GPU time stands for the same work as `rod.banded_hessian`'s."""
-    local_band = benchmark_script("implicit_solve")._local_band
+def test_the_benchmarks_product_band_is_the_closed_form_band(x64):
+    """benchmarks/implicit_solve.py's baseline (the 15 autodiff products `rod.banded_hessian`
+    replaced) is the same band, so their GPU times compare the same work."""
+    product_band = benchmark_script("implicit_solve")._product_band
     x = bent_rod(jax.random.key(3), dtype=jnp.float64)
     ei = 1e5 * CABLE.second_moment
-    dense = dense_hessian(x, ei, REST).reshape(3 * (N + 1), 3 * (N + 1))
-    band = jax.jit(local_band)(x, ei, REST)
-    assert band.shape == banded_hessian(x, ei, REST)[1].shape
-    assert float(jnp.abs(rod.band_to_dense(band) - dense).max()) < 1e-10 * float(jnp.abs(dense).max())
+    g, band = banded_hessian(x, ei, REST)
+    g_p, band_p = jax.jit(product_band)(x, ei, REST)
+    assert float(jnp.abs(band_p - band).max()) < 1e-10 * float(jnp.abs(band).max())
+    assert float(jnp.abs(g_p - g).max()) < 1e-10 * float(jnp.abs(g).max())
 
 
 @pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if s != "warp"])  # warp: float32 only, below
