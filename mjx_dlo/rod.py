@@ -88,7 +88,8 @@ def banded_hessian(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: jax
     and q = a.b (since |a x b|^2 = p^2 - q^2), so its gradient and Hessian in (a, b) follow
     from f(p, q) by the chain rule through p and q (p's Hessian: two scaled projections and
     an outer product of the edges' directions; q's: an identity between a and b);
-    a = x_{e+1} - x_e and b = x_{e+2} - x_{e+1} map them onto the three vertices. The gradient is written through a x b (no difference of nearly equal p and q).
+    a = x_{e+1} - x_e and b = x_{e+2} - x_{e+1} map them onto the three vertices. The
+    gradient is written through a x b (no difference of nearly equal p and q).
     Tests compare both with `jax.grad` and `jax.hessian` of `bending_energy`; it replaced 15
     Hessian-vector products of autodiff (vertices coloured by i mod 5), 3.95x slower on the
     CPU at 4,096 rods (2026-12-21, `benchmarks/implicit_solve.py`, which keeps them).

@@ -86,6 +86,25 @@ def test_the_benchmarks_product_band_is_the_closed_form_band(x64):
     assert float(jnp.abs(g_p - g).max()) < 1e-10 * float(jnp.abs(g).max())
 
 
+def test_the_closed_form_band_in_float32_near_the_straight_rod():
+    """The simulator's float32 band where p and q of every hinge nearly cancel (bends of ~1e-3
+    rad): within float32 rounding of the float64 dense Hessian (2.6e-7 and 9.5e-8 of the band
+    and gradient, where the autodiff products gave 2.2e-7 and 1.1e-7)."""
+    straight = jnp.stack([jnp.zeros(N + 1), jnp.arange(N + 1) * L, jnp.zeros(N + 1)], axis=1)
+    x = straight + 1e-5 * jax.random.normal(jax.random.key(4), straight.shape)
+    ei = 1e6 * CABLE.second_moment
+    g, band = banded_hessian(x.astype(jnp.float32), ei, REST)
+    jax.config.update("jax_enable_x64", True)
+    try:
+        x64 = jnp.asarray(np.asarray(x.astype(jnp.float32)), jnp.float64)
+        dense = np.asarray(dense_hessian(x64, ei, REST)).reshape(3 * (N + 1), 3 * (N + 1))
+        grad = np.asarray(jax.grad(rod.bending_energy)(x64, ei, REST))
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    assert np.abs(np.asarray(rod.band_to_dense(band), np.float64) - dense).max() < 2e-6 * np.abs(dense).max()
+    assert np.abs(np.asarray(g, np.float64) - grad).max() < 1e-6 * np.abs(grad).max()
+
+
 @pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if s != "warp"])  # warp: float32 only, below
 @pytest.mark.parametrize("h", [1e-3, 4e-3])
 def test_block_solve_is_the_dense_solve(x64, h, solver):
