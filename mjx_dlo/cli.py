@@ -509,9 +509,8 @@ def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_S
 
     from mjx_dlo.active import ActiveConfig, train
 
-    config = ActiveConfig(envs=envs, episodes=envs * iterations, scene=scene)
-    if bc_std is not None:
-        config = dataclasses.replace(config, bc_std=bc_std)
+    optional = {"bc_std": bc_std} if bc_std is not None else {}  # else ActiveConfig's own default
+    config = ActiveConfig(envs=envs, episodes=envs * iterations, scene=scene, **optional)
     with tempfile.TemporaryDirectory() as run:
         t0 = time.perf_counter()
         summary = train(os.path.join(run, "bench"), config, impl=impl, quiet=True, eval_episodes=0)

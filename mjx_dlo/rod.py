@@ -161,14 +161,8 @@ def gauss_newton_band(x: jax.Array, bending_stiffness: jax.Array, rest_lengths: 
     jac = jax.vmap(jax.jacfwd(kb))(triples)  # (n-1, 3 kb, 3 vertices, 3)
     g_local = 2.0 * weights[:, None, None] * jnp.einsum("ek,ekvc->evc", kbs, jac)
     h_local = 2.0 * weights[:, None, None, None, None] * jnp.einsum("ekac,ekbd->eabcd", jac, jac)
-    centre = jnp.arange(1, n1 - 1)
-    g = jnp.zeros_like(x)
-    band = jnp.zeros((n1, 2 * BAND + 1, 3, 3), x.dtype)
-    for a in range(3):
-        g = g.at[centre - 1 + a].add(g_local[:, a])
-        for b in range(3):
-            band = band.at[centre - 1 + a, b - a + BAND].add(h_local[:, a, b])
-    return g, band
+    return (_hinge_sum([g_local[:, a] for a in range(3)], n1),
+            _hinge_band([[h_local[:, a, b] for b in range(3)] for a in range(3)], n1))
 
 
 def band_matvec(band: jax.Array, v: jax.Array) -> jax.Array:
