@@ -32,9 +32,8 @@ implicit_forces = jax.jit(rod.implicit_bending_forces, static_argnames=("hessian
 
 @pytest.fixture
 def x64():
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", False)
+    with jax.enable_x64(True):
+        yield
 
 
 def bent_rod(key, turn: float = 0.3, dtype=jnp.float32) -> jax.Array:
@@ -94,13 +93,10 @@ def test_the_closed_form_band_in_float32_near_the_straight_rod():
     x = straight + 1e-5 * jax.random.normal(jax.random.key(4), straight.shape)
     ei = 1e6 * CABLE.second_moment
     g, band = banded_hessian(x.astype(jnp.float32), ei, REST)
-    jax.config.update("jax_enable_x64", True)
-    try:
+    with jax.enable_x64(True):
         x64 = jnp.asarray(np.asarray(x.astype(jnp.float32)), jnp.float64)
         dense = np.asarray(dense_hessian(x64, ei, REST)).reshape(3 * (N + 1), 3 * (N + 1))
         grad = np.asarray(jax.grad(rod.bending_energy)(x64, ei, REST))
-    finally:
-        jax.config.update("jax_enable_x64", False)
     assert np.abs(np.asarray(rod.band_to_dense(band), np.float64) - dense).max() < 2e-6 * np.abs(dense).max()
     assert np.abs(np.asarray(g, np.float64) - grad).max() < 1e-6 * np.abs(grad).max()
 
