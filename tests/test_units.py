@@ -35,8 +35,7 @@ def _arc(radius: float, n: int, length: float) -> jnp.ndarray:
 
 
 def test_bending_energy_of_an_arc_is_half_ei_kappa2_l():
-    jax.config.update("jax_enable_x64", True)
-    try:
+    with jax.enable_x64(True):
         n, length, radius, ei = 200, 0.96, 0.3, 2.5e-3
         x = _arc(radius, n, length)
         # Chord lengths of the arc are the rest lengths: the polyline is unstretched.
@@ -45,8 +44,6 @@ def test_bending_energy_of_an_arc_is_half_ei_kappa2_l():
         # The interior Voronoi lengths cover the rod less half an edge at each end.
         expected = 0.5 * ei * (1 / radius) ** 2 * (length - length / n)
         assert float(energy) == pytest.approx(expected, rel=1e-3)
-    finally:
-        jax.config.update("jax_enable_x64", False)
 
 
 def test_bending_forces_vanish_for_straight_rods_and_rigid_motion():
