@@ -39,6 +39,15 @@ full-scene step is the suite's longest item: 8 control intervals instead of 12. 
 the grasp holds (slip 0.13-0.15 mm, fingers closed from the third record) and E = 1e4 and 1e6
 end 11.5 mm apart."""
 
+@pytest.fixture
+def x64():
+    """The test runs with 64-bit floats (JAX's default is 32), switched back after it."""
+    import jax
+
+    with jax.enable_x64(True):
+        yield
+
+
 @pytest.fixture(scope="session")
 def native():
     from mjx_dlo.native import NativeSimulator

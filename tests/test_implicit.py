@@ -30,12 +30,6 @@ solve_banded = jax.jit(rod.solve_banded, static_argnums=4)
 implicit_forces = jax.jit(rod.implicit_bending_forces, static_argnames=("hessian",))
 
 
-@pytest.fixture
-def x64():
-    with jax.enable_x64(True):
-        yield
-
-
 def bent_rod(key, turn: float = 0.3, dtype=jnp.float32) -> jax.Array:
     """A random 3D polyline of the cable's rest edges: the tangent turns by ~`turn` rad per
     vertex (0.3 rad is far more than the probes bend it)."""

@@ -34,16 +34,15 @@ def _arc(radius: float, n: int, length: float) -> jnp.ndarray:
     return jnp.stack([radius * jnp.sin(s / radius), radius * (1 - jnp.cos(s / radius)), 0 * s], axis=1)
 
 
-def test_bending_energy_of_an_arc_is_half_ei_kappa2_l():
-    with jax.enable_x64(True):
-        n, length, radius, ei = 200, 0.96, 0.3, 2.5e-3
-        x = _arc(radius, n, length)
-        # Chord lengths of the arc are the rest lengths: the polyline is unstretched.
-        rest = jnp.linalg.norm(x[1:] - x[:-1], axis=1)
-        energy = rod.bending_energy(x, ei, rest)
-        # The interior Voronoi lengths cover the rod less half an edge at each end.
-        expected = 0.5 * ei * (1 / radius) ** 2 * (length - length / n)
-        assert float(energy) == pytest.approx(expected, rel=1e-3)
+def test_bending_energy_of_an_arc_is_half_ei_kappa2_l(x64):
+    n, length, radius, ei = 200, 0.96, 0.3, 2.5e-3
+    x = _arc(radius, n, length)
+    # Chord lengths of the arc are the rest lengths: the polyline is unstretched.
+    rest = jnp.linalg.norm(x[1:] - x[:-1], axis=1)
+    energy = rod.bending_energy(x, ei, rest)
+    # The interior Voronoi lengths cover the rod less half an edge at each end.
+    expected = 0.5 * ei * (1 / radius) ** 2 * (length - length / n)
+    assert float(energy) == pytest.approx(expected, rel=1e-3)
 
 
 def test_bending_forces_vanish_for_straight_rods_and_rigid_motion():
