@@ -265,7 +265,9 @@ constant above MuJoCo's 2-step floor); its episodes' derivatives with respect to
 tools keep explicit_1ms. implicit_2ms_warp is implicit_2ms with its banded solve in one Warp kernel
 for all worlds (`bending_solver = "warp"`: the same physics but for float32 rounding, 57 kernel
 launches where Thomas in JAX has 1,196), so that a GPU can time the whole pipeline with it
-(`train.py --preset paper --scene implicit_2ms_warp`); on a CPU it is ~2x slower than Thomas, and
+(`train.py --preset paper --scene implicit_2ms_warp`). On one H100 its whole-episode physics runs
+1.07x implicit_2ms's at 32,768 envs (its implicit force 2.7x as fast at 4,096 worlds, 1.4x at
+32,768; README, "The thirty-third session's H100 run"); on a CPU it is ~2x slower than Thomas, and
 its datasets are another scene's (the identity records the solver)."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
