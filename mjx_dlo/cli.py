@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from mjx_dlo.config import DEFAULT_SCENE, E_MAX, E_MIN, MODES, PROBE, SCENE, SCENES, Scene, phi_from_stiffness
-from mjx_dlo.errors import InputError
+from mjx_dlo.errors import InputError, report
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo.rod import INTEGRATIONS as BENDING
 from mjx_dlo.rod import SOLVERS
@@ -554,8 +554,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         result = COMMANDS[args.command](args)
-    except (UsageError, InputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except (UsageError, InputError, RuntimeError) as e:  # report() re-raises other RuntimeErrors
+        return report(e)
     print(json.dumps(result))
     return 0

@@ -83,6 +83,40 @@ def test_unknown_command_and_bad_bench_args():
     assert cli.main(["bench", "--training", "--bc-std", "0.2,0"]) == 2
 
 
+def test_the_device_out_of_memory_is_one_error_line(monkeypatch, capsys):
+    """A batch too big for the device ends a command with one `error:` line and status 2:
+    MuJoCo Warp's allocation failing inside its FFI call, as it read on one H100 at 49,152 envs,
+    and XLA's own RESOURCE_EXHAUSTED. Any other RuntimeError is a bug and keeps its traceback."""
+    import jax
+
+    import train as train_cli
+
+    warp = ("UNKNOWN: FFI callback error: RuntimeError: Failed to allocate 5033164800 bytes on device "
+            "'cuda:0' [executable_name='jit_step']")
+    xla = "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 8589934592 bytes.\nBufferAssignment OOM"
+
+    def fails(message):
+        def command(args):
+            raise jax.errors.JaxRuntimeError(message)
+        return command
+
+    monkeypatch.setitem(cli.COMMANDS, "bench", fails(warp))
+    assert cli.main(["bench", "--envs", "49152"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: out of device memory (Failed to allocate 5033164800 bytes on device 'cuda:0')")
+    assert err.count("\n") == 1 and "--envs" in err
+
+    monkeypatch.setattr(train_cli, "_active", fails(xla))
+    assert train_cli.main(["--task", "active", "--envs", "8"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: out of device memory (RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
+    assert err.count("\n") == 1
+
+    monkeypatch.setitem(cli.COMMANDS, "bench", fails("INTERNAL: a bug"))
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["bench"])
+
+
 def test_bench_training_runs_each_exploration_width(monkeypatch):
     """`bench --training --bc-std a,b` trains once per width with it in the config, and says so."""
     from mjx_dlo import active
