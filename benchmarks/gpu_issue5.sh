@@ -83,9 +83,10 @@ case "$1" in
     # is fair (the Warp run's warm-up was 59 s and each 32,768-env run ~150 s on that H200).
     # The band alone, closed-form (hessian_only) and as the 15 autodiff products it replaced, and
     # Thomas with each; cyclic reduction is left out (slower than Thomas at 32,768 worlds, one H200).
+    # implicit_warp_inputs is the Warp path's JAX work before its kernel (its split).
     alone=120  # seconds kept for the solve alone
     variants=explicit,hessian_only,hessian_products_only,implicit_block_thomas,implicit_block_thomas_products
-    VARIANTS=$variants,implicit_warp timeout "$alone" \
+    VARIANTS=$variants,implicit_warp,implicit_warp_inputs timeout "$alone" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=${PIPESTATUS[0]}
     solvers=${SOLVERS:-warp,thomas}

@@ -90,6 +90,19 @@ def _with_product_band(x, v, ei):
         rod.banded_hessian = original
 
 
+def _warp_inputs(x, v, ei):
+    """All the implicit force with the Warp solve computes in JAX before its kernel: the band,
+    the right-hand side and the pair blocks the kernel reads. implicit_warp's time less this one
+    is the kernel's and the effective force's: the split that says what fusing the rest into the
+    kernel could save (on one H100 the whole force took 3.16 ms at 32,768 worlds, the band alone
+    1.08, 2026-12-21)."""
+    g, band = rod.banded_hessian(x, ei, REST)
+    kv = rod.band_matvec(band, v)
+    f = -(g + BETA * kv)
+    diag, lower = rod._pair_blocks(MASSES, H * H + H * BETA, band)
+    return diag, lower, rod._to_pairs(H * (f - H * kv), diag.shape[0])
+
+
 VARIANTS = {
     "explicit": lambda x, v, ei: rod.bending_forces(x, v, ei, REST, BETA),
     "hessian_only": lambda x, v, ei: rod.banded_hessian(x, ei, REST)[1],
@@ -99,6 +112,7 @@ VARIANTS = {
     "implicit_cyclic_reduction": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                               solver="cyclic_reduction"),
     "implicit_warp": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H, solver="warp"),
+    "implicit_warp_inputs": _warp_inputs,
     "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                           "gauss_newton"),
     "implicit_block_thomas_lu": _library_blocks,

@@ -79,6 +79,19 @@ def test_the_benchmarks_product_band_is_the_closed_form_band(x64):
     assert float(jnp.abs(g_p - g).max()) < 1e-10 * float(jnp.abs(g).max())
 
 
+def test_the_benchmarks_warp_inputs_are_what_the_kernel_solves():
+    """benchmarks/implicit_solve.py's implicit_warp_inputs computes what the Warp path hands its
+    kernel: the kernel's solution of its blocks is the implicit force, so implicit_warp's time
+    less its time is the kernel's and the effective force's."""
+    bench = benchmark_script("implicit_solve")
+    x, v, ei = bench.states(2)
+    diag, lower, r = jax.vmap(bench._warp_inputs)(x, v, ei)
+    dv = jax.vmap(lambda d, lo, b: rod._from_pairs(_warp_rod.thomas(d, lo, b), N + 1))(diag, lower, r)
+    expected = jax.vmap(bench.VARIANTS["implicit_warp"])(x, v, ei)
+    force = bench.MASSES[:, None] * dv / bench.H
+    assert float(jnp.abs(force - expected).max()) < 1e-6 * float(jnp.abs(expected).max())
+
+
 def test_the_closed_form_band_in_float32_near_the_straight_rod():
     """The simulator's float32 band where p and q of every hinge nearly cancel (bends of ~1e-3
     rad): within float32 rounding of the float64 dense Hessian (2.6e-7 and 9.5e-8 of the band
