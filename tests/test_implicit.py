@@ -85,9 +85,9 @@ def test_the_benchmarks_warp_inputs_are_what_the_kernel_solves():
     less its time is the kernel's and the effective force's."""
     bench = benchmark_script("implicit_solve")
     x, v, ei = bench.states(2)
-    diag, lower, r = jax.vmap(bench._warp_inputs)(x, v, ei)
-    dv = jax.vmap(lambda d, lo, b: rod._from_pairs(_warp_rod.thomas(d, lo, b), N + 1))(diag, lower, r)
-    expected = jax.vmap(bench.VARIANTS["implicit_warp"])(x, v, ei)
+    diag, lower, r = jax.jit(jax.vmap(bench._warp_inputs))(x, v, ei)  # jitted: eager, it dispatches op by op
+    dv = jax.jit(jax.vmap(lambda d, lo, b: rod._from_pairs(_warp_rod.thomas(d, lo, b), N + 1)))(diag, lower, r)
+    expected = jax.jit(jax.vmap(bench.VARIANTS["implicit_warp"]))(x, v, ei)
     force = bench.MASSES[:, None] * dv / bench.H
     assert float(jnp.abs(force - expected).max()) < 1e-6 * float(jnp.abs(expected).max())
 
