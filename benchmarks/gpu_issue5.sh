@@ -13,7 +13,8 @@
 #   bash benchmarks/gpu_issue5.sh solve ENVS           the bending solve alone at 4,096 and ENVS worlds with its
 #                                                       agreement check (benchmarks/implicit_solve.py), then
 #                                                       implicit_2ms whole episodes with each bending solver
-#                                                       (SOLVERS, default warp,thomas; warp only if it agreed)
+#                                                       (SOLVERS, default warp_fused,warp,thomas; a Warp kernel
+#                                                       only if it agreed)
 #   bash benchmarks/gpu_issue5.sh iterations ENVS [ACTORS]  every world's Newton iterations per physics step, the
 #                                                       scripts against training's actors, at ENVS worlds
 #                                                       (benchmarks/rollout_iterations.py, implicit_2ms, 4 s)
@@ -86,16 +87,18 @@ case "$1" in
     # implicit_warp_inputs is the Warp path's JAX work before its kernel (its split).
     alone=120  # seconds kept for the solve alone
     variants=explicit,hessian_only,hessian_products_only,implicit_block_thomas,implicit_block_thomas_products
-    VARIANTS=$variants,implicit_warp,implicit_warp_inputs timeout "$alone" \
+    VARIANTS=$variants,implicit_warp,implicit_warp_inputs,implicit_warp_fused timeout "$alone" \
       python3 benchmarks/implicit_solve.py 4096 "$2" 2>&1 | grep '^{' | tee "$root/implicit_solve.jsonl"
     rc=${PIPESTATUS[0]}
-    solvers=${SOLVERS:-warp,thomas}
+    solvers=${SOLVERS:-warp_fused,warp,thomas}
     # A Warp kernel that disagrees (or was never checked) gives episode figures that mean nothing.
-    if [[ ",$solvers," == *,warp,* ]] \
-      && ! grep -q '"check": "implicit_warp".*"agrees": true' "$root/implicit_solve.jsonl"; then
-      solvers=$(tr , '\n' <<< "$solvers" | grep -vx warp | paste -sd,)
-      echo "solve: the Warp kernel's agreement check did not pass; episodes for: ${solvers:-none}"
-    fi
+    for kernel in warp warp_fused; do
+      if [[ ",$solvers," == *,$kernel,* ]] \
+        && ! grep -q "\"check\": \"implicit_$kernel\".*\"agrees\": true" "$root/implicit_solve.jsonl"; then
+        solvers=$(tr , '\n' <<< "$solvers" | grep -vx "$kernel" | paste -sd,)
+        echo "solve: the $kernel kernel's agreement check did not pass; episodes for: ${solvers:-none}"
+      fi
+    done
     if [ -n "$solvers" ]; then
       timeout "$((limit - alone))" python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
         --bending-solver "$solvers" --envs "$2" --out "$root/solve_episode.jsonl" 2>&1 \

@@ -113,6 +113,8 @@ VARIANTS = {
                                                                               solver="cyclic_reduction"),
     "implicit_warp": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H, solver="warp"),
     "implicit_warp_inputs": _warp_inputs,
+    "implicit_warp_fused": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
+                                                                        solver="warp_fused"),
     "implicit_gauss_newton": lambda x, v, ei: rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, H,
                                                                           "gauss_newton"),
     "implicit_block_thomas_lu": _library_blocks,
@@ -157,9 +159,9 @@ if __name__ == "__main__":
     x, v, ei = states(8)
     ref = jax.vmap(VARIANTS["implicit_dense_lu"])(x, v, ei)
     wrong = []
-    for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_warp", "implicit_block_thomas_lu",
-              "implicit_block_thomas_products", "implicit_dense_cholesky"):
-        if n == "implicit_warp" and n not in names:  # the one variant that needs Warp (and mjx_dlo on the path)
+    for n in ("implicit_block_thomas", "implicit_cyclic_reduction", "implicit_warp", "implicit_warp_fused",
+              "implicit_block_thomas_lu", "implicit_block_thomas_products", "implicit_dense_cholesky"):
+        if n.startswith("implicit_warp") and n not in names:  # the variants that need Warp (and mjx_dlo on the path)
             continue
         err = float(jnp.abs(jax.vmap(VARIANTS[n])(x, v, ei) - ref).max() / jnp.abs(ref).max())
         agrees = err < AGREEMENT

@@ -121,7 +121,8 @@ def _atomic_write(path: str, write) -> None:
 
 SCENE_HELP = ("the physics of every episode: explicit_1ms (the scene of everything by default) or implicit_2ms "
               "(half the steps; positions within 1 mm, derivatives in E rougher: README); implicit_2ms_warp is "
-              "implicit_2ms with its banded solve in one Warp kernel (for GPUs)")
+              "implicit_2ms with its banded solve in one Warp kernel, implicit_2ms_warp_fused with its whole "
+              "bending force in one (both for GPUs)")
 """`--scene`'s help wherever a command runs episodes in a named scene (generate, train.py)."""
 
 
@@ -173,7 +174,8 @@ def parser() -> argparse.ArgumentParser:
                        help="bending integration, e.g. explicit,implicit")
     bench.add_argument("--bending-solver", type=_list(_choice(SOLVERS)),
                        help="implicit bending: how its banded system is eliminated, e.g. thomas,cyclic_reduction "
-                            "(the same solution but for rounding; a different number of kernel launches)")
+                            "(the same solution but for rounding; a different number of kernel launches; "
+                            "warp_fused computes the whole force in one Warp kernel)")
     bench.add_argument("--timestep", type=_list(_timestep),
                        help="physics steps [ms], each dividing the 100 ms control interval, e.g. 1,2")
     bench.add_argument("--jacobian", type=_list(_choice(OPTIONS["jacobian"])), default=(SCENE.jacobian,),

@@ -255,6 +255,7 @@ SCENES = {
     "explicit_1ms": SCENE,
     "implicit_2ms": _IMPLICIT_2MS,
     "implicit_2ms_warp": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp"),
+    "implicit_2ms_warp_fused": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused"),
 }
 """Named scenes a dataset, a training run or the paper preset can run in (`--scene`).
 explicit_1ms is the scene of everything by default. implicit_2ms takes half the physics steps
@@ -268,7 +269,10 @@ launches where Thomas in JAX has 1,196), so that a GPU can time the whole pipeli
 (`train.py --preset paper --scene implicit_2ms_warp`). On one H100 its whole-episode physics runs
 1.07x implicit_2ms's at 32,768 envs (its implicit force 2.7x as fast at 4,096 worlds, 1.4x at
 32,768; README, "The thirty-third session's H100 run"); on a CPU it is ~2x slower than Thomas, and
-its datasets are another scene's (the identity records the solver)."""
+its datasets are another scene's (the identity records the solver). implicit_2ms_warp_fused
+computes the whole implicit force in that kernel (`bending_solver = "warp_fused"`: band,
+right-hand side and blocks too, which are three quarters of the "warp" force's time on one H200
+at 32,768 worlds); on a CPU its force is ~3x the "warp" one's speed; not yet timed on a GPU."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
 

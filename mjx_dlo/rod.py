@@ -232,7 +232,7 @@ def _solve_small(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(x)
 
 
-SOLVERS = ("thomas", "cyclic_reduction", "warp")
+SOLVERS = ("thomas", "cyclic_reduction", "warp", "warp_fused")
 """How `solve_banded` eliminates the block tridiagonal system (the same solution but for
 rounding): "thomas", block Thomas recursion, 25 steps forward and 25 back in `lax.scan`s (the
 fewest operations: the faster one on a CPU; vmapped, ~1,100 kernel launches, which took 1.4 ms
@@ -240,7 +240,10 @@ of a 4,096-world step on one H200, README); "cyclic_reduction", five levels each
 every other block at once and five back (~2.5x the arithmetic in ~300 launches: 1.3-2.1x slower
 on this CPU); "warp", the same Thomas recursion in one Warp kernel for all worlds
 (`mjx_dlo._warp_rod`, float32 only, one launch per physics step however the solve is vmapped;
-differentiable through `jax.lax.custom_linear_solve`)."""
+differentiable through `jax.lax.custom_linear_solve`); "warp_fused", the whole implicit force
+(band, right-hand side, blocks and that recursion) in one Warp kernel
+(`_warp_rod.implicit_forces`, float32, exact Hessian only; its derivatives are JAX's, of the
+"warp" force; for `solve_banded` alone it is "warp")."""
 
 
 def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.Array,
@@ -249,7 +252,7 @@ def solve_banded(masses: jax.Array, scale: jax.Array, band: jax.Array, rhs: jax.
     `solver` (one of SOLVERS) says."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown banded solver {solver!r}: choose one of {', '.join(SOLVERS)}")
-    if solver == "warp":
+    if solver in ("warp", "warp_fused"):
         return _solve_banded_warp(masses, scale, band, rhs)
     diag, lower = _pair_blocks(masses, scale, band)
     npairs = diag.shape[0]
@@ -362,6 +365,13 @@ def implicit_bending_forces(
     theta = 1, gamma = 0, none for theta = gamma. `solver`: `solve_banded`'s."""
     if hessian not in HESSIANS:
         raise ValueError(f"unknown hessian {hessian!r}: choose one of {', '.join(HESSIANS)}")
+    if solver == "warp_fused":
+        if hessian != "exact":
+            raise ValueError(f"the warp_fused bending solver computes the exact Hessian only, not {hessian!r}")
+        from mjx_dlo import _warp_rod
+
+        return _warp_rod.implicit_forces(x, v, bending_stiffness, rest_lengths, damping, masses, timestep, theta,
+                                         gamma, other)
     hess = banded_hessian if hessian == "exact" else gauss_newton_band
     g, band = hess(x, bending_stiffness, rest_lengths)
     h = jnp.asarray(timestep, x.dtype)

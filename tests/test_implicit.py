@@ -5,6 +5,7 @@ accuracy on a free rod in pure JAX (no MuJoCo), where explicit bending blows up.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -108,7 +109,7 @@ def test_the_closed_form_band_in_float32_near_the_straight_rod():
     assert np.abs(np.asarray(g, np.float64) - grad).max() < 1e-6 * np.abs(grad).max()
 
 
-@pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if s != "warp"])  # warp: float32 only, below
+@pytest.mark.parametrize("solver", [s for s in rod.SOLVERS if not s.startswith("warp")])  # float32 only, below
 @pytest.mark.parametrize("h", [1e-3, 4e-3])
 def test_block_solve_is_the_dense_solve(x64, h, solver):
     x = bent_rod(jax.random.key(3), dtype=jnp.float64)
@@ -233,8 +234,8 @@ def test_default_step_is_within_1_mm_of_the_reference():
 
 def test_the_solvers_give_the_same_float32_forces():
     """`Scene.bending_solver`: in the engines' float32, cyclic reduction, Thomas recursion in JAX
-    and in the Warp kernel give the implicit bending force to rounding (against its size), also
-    with the lagged other forces."""
+    and in the Warp kernel, and the whole force in one Warp kernel give the implicit bending
+    force to rounding (against its size), also with the lagged other forces."""
     x = bent_rod(jax.random.key(7), dtype=jnp.float32)
     v = 0.1 * jax.random.normal(jax.random.key(8), x.shape, jnp.float32)
     other = 1e-3 * jax.random.normal(jax.random.key(9), x.shape, jnp.float32)
@@ -247,31 +248,45 @@ def test_the_solvers_give_the_same_float32_forces():
         assert np.abs(a - b).max() < 1e-5 * np.abs(a).max(), s
 
 
+WARP_SOLVERS = ("warp", "warp_fused")
+"""The solvers that run a Warp kernel: the solve alone, and the whole force."""
+
+
 def test_the_warp_solve_under_nested_vmap_and_grad():
-    """The Warp kernel's solve is one launch over all worlds however it is vmapped (the batch
-    rule folds each vmap into the worlds): nested vmaps of differently stiff rods give each
-    world its own Thomas solution; its derivative (`custom_linear_solve`) is the JAX solve's."""
+    """Each Warp kernel is one launch over all worlds however it is vmapped (the batch rule
+    folds each vmap into the worlds): nested vmaps of differently stiff rods give each world its
+    own solution, Thomas's but for rounding; the derivatives (`custom_linear_solve`, and for the
+    fused kernel a `custom_jvp` through JAX's force) are the JAX solve's, in reverse mode with
+    respect to E I and in forward mode, vmapped, with respect to the vertices."""
     stiffness = jnp.asarray([[1e4, 1e5, 1e6], [3e4, 3e5, 3e6]], jnp.float32) * CABLE.second_moment
     x = bent_rod(jax.random.key(10), dtype=jnp.float32)
     v = 0.1 * jax.random.normal(jax.random.key(11), x.shape, jnp.float32)
 
-    def force(ei, solver):
+    def force(ei, solver, x=x):
         return rod.implicit_bending_forces(x, v, ei, REST, BETA, MASSES, 2e-3, solver=solver)
 
     batched = {s: np.asarray(jax.jit(jax.vmap(jax.vmap(lambda e, s=s: force(e, s))))(stiffness))
-               for s in ("thomas", "warp")}
-    assert batched["warp"].shape == (2, 3) + x.shape
-    worst = np.abs(batched["warp"] - batched["thomas"]).max(axis=(-1, -2))
-    assert (worst < 1e-5 * np.abs(batched["thomas"]).max(axis=(-1, -2))).all(), worst
-    assert not np.allclose(batched["warp"][0, 0], batched["warp"][1, 2])  # each world its own rod
+               for s in ("thomas",) + WARP_SOLVERS}
+    for s in WARP_SOLVERS:
+        assert batched[s].shape == (2, 3) + x.shape
+        worst = np.abs(batched[s] - batched["thomas"]).max(axis=(-1, -2))
+        assert (worst < 1e-5 * np.abs(batched["thomas"]).max(axis=(-1, -2))).all(), (s, worst)
+        assert not np.allclose(batched[s][0, 0], batched[s][1, 2])  # each world its own rod
 
     def energy(ei, solver):  # a scalar of the force, differentiated with respect to E I
         return jnp.sum(force(ei, solver) ** 2)
 
     # Jitted: run eagerly, the Thomas solve's derivative is op-by-op compiles (27 s against 9 s).
     grad = jax.jit(jax.grad(energy), static_argnums=1)
-    grads = [float(grad(stiffness[0, 1], s)) for s in ("thomas", "warp")]
-    assert grads[0] != 0 and abs(grads[1] - grads[0]) < 1e-3 * abs(grads[0]), grads
+    grads = [float(grad(stiffness[0, 1], s)) for s in ("thomas",) + WARP_SOLVERS]
+    assert grads[0] != 0 and all(abs(g - grads[0]) < 1e-3 * abs(grads[0]) for g in grads[1:]), grads
+
+    xs = x + 1e-3 * jax.random.normal(jax.random.key(13), (3,) + x.shape, jnp.float32)
+    dxs = jax.random.normal(jax.random.key(14), xs.shape, jnp.float32)
+    tangents = {s: np.asarray(jax.jit(jax.vmap(lambda y, t, s=s: jax.jvp(
+        lambda z: force(stiffness[0, 2], s, z), (y,), (t,))[1]))(xs, dxs)) for s in ("thomas", "warp_fused")}
+    scale = np.abs(tangents["thomas"]).max()
+    assert scale > 0 and np.abs(tangents["warp_fused"] - tangents["thomas"]).max() < 1e-4 * scale
 
 
 
@@ -282,34 +297,51 @@ def test_the_warp_solve_launches_one_thread_per_world():
     one H200). So the launch itself is checked, for two world counts under vmap."""
     x = bent_rod(jax.random.key(12), dtype=jnp.float32)
     v = jnp.zeros_like(x)
-    kernel = _warp_rod._solver()
-    for worlds in (3, 5):
-        stiffness = jnp.linspace(1e4, 1e6, worlds, dtype=jnp.float32) * CABLE.second_moment
-        first = kernel.launch_id
-        jax.jit(jax.vmap(lambda e: rod.implicit_bending_forces(x, v, e, REST, BETA, MASSES, 2e-3, solver="warp"))
-                ).lower(stiffness)
-        launches = [kernel.launch_descriptors[i].launch_dims for i in range(first, kernel.launch_id)]
-        # Tracing also calls the unbatched rule (one world) before vmap's rule folds the worlds.
-        assert (worlds,) in launches and set(launches) <= {(1,), (worlds,)}, launches
+    for solver, kernel in (("warp", _warp_rod._solver()), ("warp_fused", _warp_rod._fused())):
+        for worlds in (3, 5):
+            stiffness = jnp.linspace(1e4, 1e6, worlds, dtype=jnp.float32) * CABLE.second_moment
+            first = kernel.launch_id
+            jax.jit(jax.vmap(lambda e, s=solver: rod.implicit_bending_forces(x, v, e, REST, BETA, MASSES, 2e-3,
+                                                                             solver=s))).lower(stiffness)
+            launches = [kernel.launch_descriptors[i].launch_dims for i in range(first, kernel.launch_id)]
+            # Tracing also calls the unbatched rule (one world) before vmap's rule folds the worlds.
+            assert (worlds,) in launches and set(launches) <= {(1,), (worlds,)}, (solver, launches)
 
 
 def test_the_warp_solve_refuses_float64(x64):
     with pytest.raises(TypeError, match="float32 only"):
         _warp_rod.thomas(jnp.eye(6, dtype=jnp.float64)[None], jnp.zeros((1, 6, 6), jnp.float64),
                          jnp.zeros((1, 6), jnp.float64))
+    x = arc(0.5)
+    with pytest.raises(TypeError, match="float32 only"):
+        rod.implicit_bending_forces(x, x, 1.0, REST, BETA, MASSES, 2e-3, solver="warp_fused")
 
 
-def test_the_warp_scene_is_implicit_2ms_with_the_warp_solve():
-    """`--scene implicit_2ms_warp` is implicit_2ms but for the banded solve's kernel: a whole Mode 2
-    episode of the stiffest cable in the C engine (float32 bending forces) keeps every tracked
-    node within 0.5 mm of implicit_2ms's (measured 0.17 mm; 1 mm is the scene's accuracy budget),
-    and differs from it once the grasp bends the rod (rounding, not the same arithmetic)."""
+def test_the_fused_warp_force_refuses_the_gauss_newton_hessian():
+    x = arc(0.5).astype(jnp.float32)
+    with pytest.raises(ValueError, match="exact Hessian only"):
+        rod.implicit_bending_forces(x, x, 1.0, REST, BETA, MASSES, 2e-3, "gauss_newton", solver="warp_fused")
+
+
+@functools.cache
+def _mode2_features(scene_name: str) -> np.ndarray:
+    """A whole Mode 2 episode of the stiffest cable in the C engine, in a named scene."""
     from mjx_dlo.native import NativeSimulator
 
-    thomas, warp = SCENES["implicit_2ms"], SCENES["implicit_2ms_warp"]
-    assert (thomas.bending_solver, warp.bending_solver) == ("thomas", "warp")
-    assert dataclasses.replace(warp, bending_solver="thomas") == thomas
-    a, b = (NativeSimulator(scene=s).run(2, 1e6)["features"] for s in (thomas, warp))
+    return NativeSimulator(scene=SCENES[scene_name]).run(2, 1e6)["features"]
+
+
+@pytest.mark.parametrize("name, solver", [("implicit_2ms_warp", "warp"), ("implicit_2ms_warp_fused", "warp_fused")])
+def test_the_warp_scenes_are_implicit_2ms_with_a_warp_kernel(name, solver):
+    """`--scene implicit_2ms_warp` (the banded solve in a kernel) and `implicit_2ms_warp_fused` (the
+    whole force in one) are implicit_2ms but for the bending solver: a whole Mode 2 episode of the
+    stiffest cable in the C engine (float32 bending forces) keeps every tracked node within 0.5 mm
+    of implicit_2ms's (1 mm is the scene's accuracy budget), and differs from it once the grasp
+    bends the rod (rounding, not the same arithmetic)."""
+    scene = SCENES[name]
+    assert scene.bending_solver == solver
+    assert dataclasses.replace(scene, bending_solver="thomas") == SCENES["implicit_2ms"]
+    a, b = _mode2_features("implicit_2ms"), _mode2_features(name)
     assert a.shape == b.shape == (81, 75) and np.isfinite(b).all()
     gap = np.abs(a - b).max()
     assert 0 < gap < 5e-4, gap
