@@ -57,7 +57,8 @@ def loss(params, network: ppo_networks.PPONetworks, normaliser, obs, raw_action,
     a_std = jnp.sqrt(jnp.maximum(mean((advantage - a_mean) ** 2), 0.0))
     advantage = (advantage - a_mean) / (a_std + 1e-8)
     logits = network.policy_network.apply(normaliser, params.policy, obs)
-    ratio = jnp.exp(dist.log_prob(logits, raw_action) - log_prob)
+    log_ratio = dist.log_prob(logits, raw_action) - log_prob
+    ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip, 1 + clip) * advantage)
     value = network.value_network.apply(normaliser, params.value, obs)
     entropy = dist.entropy(logits, key)
@@ -65,7 +66,9 @@ def loss(params, network: ppo_networks.PPONetworks, normaliser, obs, raw_action,
     policy_loss, value_loss, entropy_mean = -local(surrogate), local((target - value) ** 2), local(entropy)
     metrics = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy_mean,
                "clip_fraction": local((jnp.abs(ratio - 1) > clip).astype(jnp.float32)),
-               "approx_kl": local(ratio - 1 - jnp.log(ratio))}
+               # From the log ratio: a transition the policy has moved far from has a ratio that
+               # underflows to 0, whose log (-inf) made the mean inf (phase 3's first update, H200).
+               "approx_kl": local(ratio - 1 - log_ratio)}
     return policy_loss + value_cost * value_loss - entropy_cost * entropy_mean, metrics
 
 

@@ -382,6 +382,24 @@ def test_ppo_loss_ignores_what_a_zero_weight_transition_holds(ppo_parts):
     assert not np.allclose(other, base, rtol=1e-6)  # a weighted transition does count
 
 
+def test_ppo_kl_estimate_is_finite_where_the_ratio_underflows(ppo_parts):
+    """approx_kl (r - 1 - log r, averaged) from the log ratio: a transition the policy has moved
+    far from (behaviour log-probability 200 above the current one) has r = exp(-200), 0 in
+    float32, whose log is -inf; the estimate is then 199 for it, not inf."""
+    net, params, norm = ppo_parts
+    keys = jax.random.split(jax.random.key(4), 4)
+    obs = 0.1 * jax.random.normal(keys[0], (2, 97))
+    raw = 0.5 * jax.random.normal(keys[1], (2, 4))
+    current = net.parametric_action_distribution.log_prob(net.policy_network.apply(norm, params.policy, obs), raw)
+    log_prob = current + jnp.array([0.0, 200.0])  # the first at ratio 1, the second far off
+    (_, metrics), grad = jax.vmap(jax.value_and_grad(ppo.loss, has_aux=True), axis_name="data",
+                                  in_axes=(None, None, None, 0, 0, 0, 0, 0, 0, None, None, None, None, None))(
+        params, net, norm, obs[None], raw[None], log_prob[None], jnp.ones((1, 2)), jnp.zeros((1, 2)),
+        jnp.ones((1, 2)), keys[3], 0.2, 1e-3, 0.5, "data")
+    assert abs(float(metrics["approx_kl"][0]) - 199.0 / 2) < 0.5, metrics["approx_kl"]
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(grad))
+
+
 def test_ppo_update_on_failed_episodes_only_changes_nothing(ppo_parts):
     net, params, norm = ppo_parts
     optimizer = optax.adam(1e-3)
