@@ -351,8 +351,13 @@ def _implicit_forces_jvp(primals, tangents):
     return _implicit_forces(*primals), jax.jvp(reference, primals, tangents)[1]
 
 
-def implicit_forces(x: jax.Array, v: jax.Array, bending_stiffness, rest_lengths: jax.Array, damping,
-                    masses: jax.Array, timestep, theta, gamma, other: jax.Array | None) -> jax.Array:
+Scalar = float | jax.Array
+"""A Python float or a 0-d array (traced, for derivatives with respect to it)."""
+
+
+def implicit_forces(x: jax.Array, v: jax.Array, bending_stiffness: Scalar, rest_lengths: jax.Array,
+                    damping: Scalar, masses: jax.Array, timestep: Scalar, theta: Scalar, gamma: Scalar,
+                    other: jax.Array | None) -> jax.Array:
     """`rod.implicit_bending_forces` (exact Hessian) of one world in one kernel: under vmap,
     one launch for all worlds; differentiable (forward and reverse) through JAX's own force."""
     if x.dtype != jnp.float32:
