@@ -125,12 +125,19 @@ def thomas_worlds(diag: jax.Array, lower: jax.Array, rhs: jax.Array) -> jax.Arra
     return x
 
 
-@thomas_worlds.def_vmap
-def _thomas_worlds_vmap(axis_size: int, in_batched, diag, lower, rhs):
-    args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip((diag, lower, rhs), in_batched)]
-    worlds = args[0].shape[1]
-    folded = [a.reshape((axis_size * worlds,) + a.shape[2:]) for a in args]
-    return thomas_worlds(*folded).reshape(axis_size, worlds, -1, BLOCK), True
+def _fold_worlds(fn):
+    """A `custom_vmap` rule for fn (worlds-first arguments and result): the new batch axis is
+    folded into the worlds (unbatched arguments broadcast), fn runs once, the result unfolds."""
+    def rule(axis_size: int, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
+        worlds = args[0].shape[1]
+        out = fn(*[a.reshape((axis_size * worlds,) + a.shape[2:]) for a in args])
+        return out.reshape(axis_size, worlds, *out.shape[1:]), True
+
+    return rule
+
+
+thomas_worlds.def_vmap(_fold_worlds(thomas_worlds))
 
 
 def thomas(diag: jax.Array, lower: jax.Array, rhs: jax.Array) -> jax.Array:
@@ -325,12 +332,7 @@ def implicit_forces_worlds(x: jax.Array, v: jax.Array, other: jax.Array, rest: j
     return force
 
 
-@implicit_forces_worlds.def_vmap
-def _implicit_forces_worlds_vmap(axis_size: int, in_batched, *args):
-    args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
-    worlds = args[0].shape[1]
-    folded = [a.reshape((axis_size * worlds,) + a.shape[2:]) for a in args]
-    return implicit_forces_worlds(*folded).reshape(axis_size, worlds, *args[0].shape[2:]), True
+implicit_forces_worlds.def_vmap(_fold_worlds(implicit_forces_worlds))
 
 
 @jax.custom_jvp
