@@ -54,7 +54,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", type=_sizes, default=(), help="training-set sizes for learning curves, e.g. 250,500,1000")
     p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
-    p.add_argument("--envs", type=_positive(int), help="parallel simulated episodes (default 256; a preset's own)")
+    p.add_argument("--envs", type=_positive(int),
+                   help="parallel simulated episodes (default 256); preset: RL's batch (default the preset's own)")
+    p.add_argument("--generation-envs", type=_positive(int),
+                   help="preset: parallel scripted episodes per generation batch (default the preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
     p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE, help=SCENE_HELP)
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
@@ -115,8 +118,10 @@ def _preset(args) -> dict:
                          "drop --task, --episodes, --data and --sizes")
     if args.overwrite:
         raise UsageError("--preset continues its run; to start over, remove or change --out")
-    if args.envs:  # both batches; stages.json records the preset as run
-        preset = dataclasses.replace(preset, envs=args.envs, generation_envs=args.envs)
+    # Two batches: RL's (`--envs`) and generation's, whose best size is a mode's episodes in one
+    # batch, not RL's (stages.json records the preset as run).
+    preset = dataclasses.replace(preset, envs=args.envs or preset.envs,
+                                 generation_envs=args.generation_envs or preset.generation_envs)
     args.envs = preset.envs
     return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
                      _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
@@ -126,6 +131,8 @@ def _preset(args) -> dict:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
+        if args.generation_envs and not args.preset:
+            raise UsageError("--generation-envs is the preset's generation batch; elsewhere --envs is the batch")
         if args.preset:
             result = _preset(args)
         elif args.task == "active":

@@ -40,8 +40,8 @@ class Preset:
     envs: int
     """Parallel simulated episodes of RL, unless `--envs` says otherwise."""
     generation_envs: int
-    """Parallel scripted episodes per generation batch, unless `--envs` says otherwise (then it
-    is both). The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
+    """Parallel scripted episodes per generation batch, unless `--generation-envs` says otherwise.
+    The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
     batch, where RL's 4,096 would simulate three (12,288: a short last batch runs at the
     compiled size) at a smaller batch's lower rate. The episodes are the same either way."""
 

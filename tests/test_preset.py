@@ -78,13 +78,16 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert "invalid choice: 'fast'" in capsys.readouterr().err
     assert train_cli.main(["--task", "modes", "--scene", "implicit_2ms", "--data", "d", "--out", "r"]) == 2
     assert "drop --scene" in capsys.readouterr().err
+    assert train_cli.main(["--task", "active", "--generation-envs", "512"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--generation-envs is the preset's" in err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
 
 
-def test_generation_runs_in_its_own_batch_unless_envs_says(monkeypatch, tmp_path):
-    """The paper's datasets are generated 10,240 at a time (one batch per mode), RL in 4,096;
-    `--envs` sets both."""
+def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatch, tmp_path):
+    """The paper's datasets are generated 10,240 at a time (one batch per mode), whatever RL's
+    batch; `--generation-envs` sets generation's, `--envs` RL's."""
     from mjx_dlo import compare
 
     seen = []
@@ -99,7 +102,9 @@ def test_generation_runs_in_its_own_batch_unless_envs_says(monkeypatch, tmp_path
     monkeypatch.setattr(compare, "compare_modes", spy)
     paper = preset.PRESETS["paper"]
     assert paper.generation_envs >= paper.mode_episodes > paper.envs  # one batch a mode
-    for argv, want in (([], paper.generation_envs), (["--envs", "512"], 512)):
+    # --envs is RL's batch alone; --generation-envs generation's.
+    for argv, want in (([], paper.generation_envs), (["--envs", "512"], paper.generation_envs),
+                       (["--generation-envs", "512"], 512)):
         with pytest.raises(Stop):
             train_cli.main(["--preset", "paper", "--out", str(tmp_path / "paper"), *argv])
         assert seen.pop() == want
