@@ -9,7 +9,7 @@
                                                            behaviour cloning, estimator
                                                            pretraining, joint training
     python train.py --envs 256 --out RUN --resume          continue RUN from its last checkpoint
-    python train.py --preset paper [--out RUN --envs 4096 --time-limit S]
+    python train.py --preset paper [--out RUN --scene NAME --time-limit S]
                                                            the paper's whole pipeline: three modes x
                                                            10,000 episodes, three CNNs, 60,000 RL
                                                            episodes; run again to continue

@@ -591,7 +591,8 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
 
     A run directory that exists needs `resume` (continue from its last checkpoint: the same
     numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
-    checkpoint, before an iteration that would not finish in time (status 'paused')."""
+    checkpoint, before an iteration that would not finish in time (status 'paused'), and before
+    an evaluation that would not (phase 1's time standing in for its)."""
     started = time.time()
     devices = list(devices if devices is not None else jax.devices())
     env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
@@ -691,6 +692,12 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         extra["seconds"]["joint_training"] = phase3
         ckpt.save(int(learner.iteration), learner, extra)
     _write_history(history_path, rows)
+    # The evaluation is a side-batch rollout like phase 1's, compile and all: phase 1's time stands
+    # in for it, so that a run inside a lent machine's call is not killed in it (the next
+    # invocation, finding every iteration done, evaluates).
+    if (status == "finished" and eval_episodes and time_limit is not None
+            and time.time() - started + extra["seconds"].get("behaviour_cloning", 0.0) > time_limit):
+        status = "paused"
     summary = summarise(out, config, env, extra, status)
     if status == "finished" and eval_episodes:
         t0 = time.time()

@@ -38,15 +38,17 @@ class Preset:
     active_episodes: int
     """Phase-3 (joint PPO) training episodes (paper: 60,000)."""
     envs: int
-    """Parallel simulated episodes of RL, unless `--envs` says otherwise."""
+    """Parallel simulated episodes of RL, unless `--envs` says otherwise. The paper's 12,288 run its
+    60,000 episodes as 5 iterations (61,440 episodes, as 15 of 4,096 would): on one H200 joint
+    training took 0.77x the time of 4,096's at the same moving MAE (README, thirty-fifth session)."""
     generation_envs: int
     """Parallel scripted episodes per generation batch, unless `--generation-envs` says otherwise.
     The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
-    batch, where RL's 4,096 would simulate three (12,288: a short last batch runs at the
+    batch, where batches of 4,096 would simulate three (12,288: a short last batch runs at the
     compiled size) at a smaller batch's lower rate. The episodes are the same either way."""
 
 
-PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=4096, generation_envs=10_240)}
+PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=12_288, generation_envs=10_240)}
 
 PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 """Sec. III-B: the active framework's error on phi over 100 episodes, after 60,000 episodes."""

@@ -20,6 +20,7 @@ import importlib
 import json
 import math
 import os
+import shutil
 import time
 from types import SimpleNamespace
 
@@ -239,6 +240,22 @@ def test_resume_gives_the_uninterrupted_run(trained, tmp_path):
     for part in ("agent", "estimator", "normaliser", "buffer"):
         for a, b in zip(_leaves(getattr(resumed, part)), _leaves(getattr(uninterrupted, part)), strict=True):
             assert np.array_equal(a, b), part
+
+
+def test_a_time_limit_defers_the_evaluation_to_the_next_invocation(trained, tmp_path):
+    # A finished run killed in its evaluation: every iteration saved, no eval.json.
+    run = str(tmp_path / "run")
+    shutil.copytree(trained.run, run)
+    os.remove(os.path.join(run, "eval.json"))
+    # Too little time left for it: paused, nothing evaluated, nothing trained.
+    paused = active.train(run, CONFIG, env=_env(), resume=True, quiet=True, time_limit=1e-9)
+    assert paused["status"] == "paused" and paused["episodes"] == CONFIG.episodes
+    assert not os.path.exists(os.path.join(run, "eval.json")) and _history(run) == _history(trained.run)
+    # The next invocation evaluates, to the uninterrupted run's numbers.
+    done = active.train(run, CONFIG, env=_env(), resume=True, quiet=True)
+    assert done["status"] == "finished" and done["eval"]["sampled"] == trained.summary["eval"]["sampled"]
+    with open(os.path.join(run, "eval.json")) as a, open(os.path.join(trained.run, "eval.json")) as b:
+        assert json.load(a) == json.load(b)
 
 
 def test_a_run_directory_of_something_else_is_refused(tmp_path):

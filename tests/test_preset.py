@@ -87,7 +87,7 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
 
 def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatch, tmp_path):
     """The paper's datasets are generated 10,240 at a time (one batch per mode), whatever RL's
-    batch; `--generation-envs` sets generation's, `--envs` RL's."""
+    batch (12,288); `--generation-envs` sets generation's, `--envs` RL's."""
     from mjx_dlo import compare
 
     seen = []
@@ -101,7 +101,7 @@ def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatc
 
     monkeypatch.setattr(compare, "compare_modes", spy)
     paper = preset.PRESETS["paper"]
-    assert paper.generation_envs >= paper.mode_episodes > paper.envs  # one batch a mode
+    assert paper.generation_envs >= paper.mode_episodes  # one batch a mode
     # --envs is RL's batch alone; --generation-envs generation's.
     for argv, want in (([], paper.generation_envs), (["--envs", "512"], paper.generation_envs),
                        (["--generation-envs", "512"], 512)):
