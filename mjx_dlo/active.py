@@ -594,6 +594,10 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     checkpoint, before an iteration that would not finish in time (status 'paused'), and before
     an evaluation that would not (phase 1's time standing in for its)."""
     started = time.time()
+
+    def overruns(seconds: float) -> bool:  # would work of this many seconds end after time_limit?
+        return time_limit is not None and time.time() - started + seconds > time_limit
+
     devices = list(devices if devices is not None else jax.devices())
     env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
     env = env_for(config.envs)
@@ -664,7 +668,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         extra["seconds"]["compile_iteration"] = extra["seconds"].get("compile_iteration", 0.0) + time.time() - t0
         log(f"phase 3: training step compiled in {time.time() - t0:.1f} s")
     while int(learner.iteration) < config.iterations:
-        if time_limit is not None and last is not None and time.time() - started + last > time_limit:
+        if last is not None and overruns(last):
             status = "paused"
             break
         t0 = time.time()
@@ -695,8 +699,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     # The evaluation is a side-batch rollout like phase 1's, compile and all: phase 1's time stands
     # in for it, so that a run inside a lent machine's call is not killed in it (the next
     # invocation, finding every iteration done, evaluates).
-    if (status == "finished" and eval_episodes and time_limit is not None
-            and time.time() - started + extra["seconds"].get("behaviour_cloning", 0.0) > time_limit):
+    if status == "finished" and eval_episodes and overruns(extra["seconds"].get("behaviour_cloning", 0.0)):
         status = "paused"
     summary = summarise(out, config, env, extra, status)
     if status == "finished" and eval_episodes:
