@@ -40,6 +40,17 @@ def _sizes(text: str) -> tuple[int, ...]:
     return tuple(sorted(set(sizes)))
 
 
+def _drop(text: str) -> float:
+    """An argparse type: a factor in (0, 1] for the step size."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a factor in (0, 1]")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=("modes", "compare-modes", "active"), default="active")
@@ -63,7 +74,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
     p.add_argument("--batch-size", type=_positive(int), default=64)
-    p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size")
+    p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size at the start")
+    p.add_argument("--lr-drop", type=_drop, default=1.0,
+                   help="multiply the step by this after every --lr-patience epochs without a lower "
+                        "validation loss (1: a constant step)")
+    p.add_argument("--lr-patience", type=_positive(int), default=10, help="epochs before each --lr-drop")
     p.add_argument("--seed", type=int, default=0, help="split, initial weights and minibatch order")
     p.add_argument("--resume", action="store_true", help="active: continue the run in --out from its last checkpoint")
     p.add_argument("--checkpoint-every", type=_positive(int), default=2048,
@@ -86,7 +101,7 @@ def _supervised_config(args):
     from mjx_dlo.supervised import TrainConfig
 
     return TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       seed=args.seed)
+                       lr_drop=args.lr_drop, lr_patience=args.lr_patience, seed=args.seed)
 
 
 def _active_config(args, episodes: int):

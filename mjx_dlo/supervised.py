@@ -47,7 +47,12 @@ class TrainConfig:
     """Minibatch size (the paper gives none). The last partial minibatch of an epoch is
     dropped; the order is reshuffled every epoch, so every episode is used."""
     lr: float = 1e-3
-    """Adam step size (the paper gives none; PyTorch's default)."""
+    """Adam step size at the start (the paper gives none; PyTorch's default)."""
+    lr_drop: float = 1.0
+    """The step is multiplied by this after every lr_patience epochs without a lower validation
+    loss (PyTorch's ReduceLROnPlateau); 1 keeps it constant."""
+    lr_patience: int = 10
+    """Epochs without a lower validation loss before each drop of the step (with lr_drop < 1)."""
     seed: int = 0
     """Seeds the 80/10/10 split, the initial weights and the minibatch order."""
     std_floor: float = 1e-4
@@ -57,11 +62,13 @@ class TrainConfig:
     """Epochs per compiled call; between calls the host reports progress."""
 
     def __post_init__(self):
-        for name in ("epochs", "patience", "batch_size", "chunk"):
+        for name in ("epochs", "patience", "batch_size", "chunk", "lr_patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1")
         if not self.lr > 0:
             raise ValueError("lr must be positive")
+        if not 0 < self.lr_drop <= 1:
+            raise ValueError("lr_drop must be in (0, 1]")
 
 
 # -- normalisation -------------------------------------------------------------------------
@@ -98,7 +105,8 @@ class Trainer:
     def __init__(self, config: TrainConfig, model: StiffnessCNN | None = None):
         self.config = config
         self.model = model or StiffnessCNN()
-        self.tx = optax.adam(config.lr)
+        # The step is a hyperparameter in the optimiser's state, so that the epoch loop can lower it.
+        self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=config.lr)
         self._chunk = jax.jit(self._epochs)
         # One compile: run eagerly, Flax's initialisers are dozens of small ones (a 2-core CPU:
         # 5.5 s eagerly, 1.6 s jitted; the same values).
@@ -150,6 +158,10 @@ class Trainer:
             val_loss = jnp.mean((pred - y_val) ** 2)
             val_mae = jnp.mean(jnp.abs(pred - y_val))
             better = val_loss < fit.best_val
+            stale = jnp.where(better, 0, fit.epoch - fit.best_epoch)  # epochs since the best, this one counted
+            drop = (stale > 0) & (stale % cfg.lr_patience == 0)
+            lr = opt_state.hyperparams["learning_rate"] * jnp.where(drop, cfg.lr_drop, 1.0)
+            opt_state = opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
             pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(better, a, b), new, old)  # noqa: E731
             row = jnp.stack([total / steps, val_loss, val_mae])
             return fit.replace(

@@ -111,6 +111,25 @@ def test_a_killed_training_resumes_to_the_same_numbers(tmp_path, trained, synthe
     assert not os.path.exists(os.path.join(again, "partial"))
 
 
+def test_the_step_drops_after_epochs_without_a_lower_validation_loss():
+    """--lr-drop: every lr_patience epochs since the best validation loss, the Adam step is
+    multiplied by lr_drop (ReduceLROnPlateau); the count is redone here from the history."""
+    kx, ky = jax.random.split(jax.random.key(3))
+    x = np.asarray(jax.random.normal(kx, (24, 12, 3)))
+    y = np.asarray(jax.random.uniform(ky, (24,)))  # noise labels: the validation loss stalls
+    config = supervised.TrainConfig(epochs=16, patience=16, batch_size=8, lr=1e-2, lr_drop=0.5, lr_patience=2,
+                                    chunk=16)
+    fit, _ = supervised.Trainer(config).run(x[:16], y[:16], x[16:], y[16:], quiet=True)
+    best, best_epoch, drops = np.inf, -1, 0
+    for epoch, val in enumerate(np.asarray(fit.history)[:, 1]):
+        if val < best:
+            best, best_epoch = val, epoch
+        elif (epoch - best_epoch) % config.lr_patience == 0:
+            drops += 1
+    assert drops >= 2
+    assert float(fit.opt_state.hyperparams["learning_rate"]) == pytest.approx(1e-2 * 0.5**drops, rel=1e-6)
+
+
 def test_eval_reproduces_the_test_metrics(trained, capsys, synthetic_data):
     assert eval_cli.main([trained, "--per-episode"]) == 0
     out = capsys.readouterr().out
@@ -138,6 +157,7 @@ def test_eval_reproduces_the_test_metrics(trained, capsys, synthetic_data):
     (["--task", "compare-modes", "--out", "R"], "needs --episodes"),
     (["--task", "compare-modes", "--episodes", "100", "--sizes", "a,b", "--out", "R"], "comma-separated"),
     (["--task", "modes", "--data", "D", "--out", "R", "--lr", "-1"], "positive float"),
+    (["--task", "modes", "--data", "D", "--out", "R", "--lr-drop", "2"], "not a factor in (0, 1]"),
     (["--envs", "100"], "not a multiple of the episodes per PPO update"),
 ])
 def test_train_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, problem):
