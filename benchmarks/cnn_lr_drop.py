@@ -18,7 +18,7 @@ import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mjx_dlo import supervised  # noqa: E402
+from mjx_dlo import data, supervised  # noqa: E402
 
 
 def main() -> None:
@@ -31,12 +31,13 @@ def main() -> None:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as runs:
         for mode in args.modes.split(","):
+            data_dir = os.path.join(args.data_root, f"mode{mode}")
+            dataset = data.load(data_dir)  # read once per mode, not once per fit
             for seed in map(int, args.seeds.split(",")):
                 for drop in map(float, args.drops.split(",")):
                     config = supervised.TrainConfig(seed=seed, lr_drop=drop)
                     run = os.path.join(runs, f"mode{mode}_seed{seed}_drop{drop}")
-                    m = supervised.train_run(os.path.join(args.data_root, f"mode{mode}"), run, config, quiet=True,
-                                             figures=False)
+                    m = supervised.train_run(data_dir, run, config, quiet=True, figures=False, dataset=dataset)
                     row = {"mode": int(mode), "seed": seed, "lr_drop": drop, "lr_patience": config.lr_patience,
                            **{k: m[k] for k in ("test_mae", "test_rmse", "val_mae", "best_epoch", "epochs_run",
                                                 "train_seconds", "device")}}

@@ -158,8 +158,7 @@ class Trainer:
             val_loss = jnp.mean((pred - y_val) ** 2)
             val_mae = jnp.mean(jnp.abs(pred - y_val))
             better = val_loss < fit.best_val
-            stale = jnp.where(better, 0, fit.epoch - fit.best_epoch)  # epochs since the best, this one counted
-            drop = (stale > 0) & (stale % cfg.lr_patience == 0)
+            drop = ~better & ((fit.epoch - fit.best_epoch) % cfg.lr_patience == 0)  # epochs since the best
             lr = opt_state.hyperparams["learning_rate"] * jnp.where(drop, cfg.lr_drop, 1.0)
             opt_state = opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
             pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(better, a, b), new, old)  # noqa: E731
