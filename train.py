@@ -75,10 +75,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
     p.add_argument("--batch-size", type=_positive(int), default=64)
     p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size at the start")
-    p.add_argument("--lr-drop", type=_drop, default=1.0,
+    p.add_argument("--lr-drop", type=_drop,
                    help="multiply the step by this after every --lr-patience epochs without a lower "
-                        "validation loss (1: a constant step)")
-    p.add_argument("--lr-patience", type=_positive(int), default=10, help="epochs before each --lr-drop")
+                        "validation loss (1: a constant step; default TrainConfig.lr_drop)")
+    p.add_argument("--lr-patience", type=_positive(int),
+                   help="epochs before each --lr-drop (default TrainConfig.lr_patience)")
     p.add_argument("--seed", type=int, default=0, help="split, initial weights and minibatch order")
     p.add_argument("--resume", action="store_true", help="active: continue the run in --out from its last checkpoint")
     p.add_argument("--checkpoint-every", type=_positive(int), default=2048,
@@ -100,8 +101,9 @@ def parser() -> argparse.ArgumentParser:
 def _supervised_config(args):
     from mjx_dlo.supervised import TrainConfig
 
+    given = {k: v for k in ("lr_drop", "lr_patience") if (v := getattr(args, k)) is not None}  # else TrainConfig's
     return TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       lr_drop=args.lr_drop, lr_patience=args.lr_patience, seed=args.seed)
+                       seed=args.seed, **given)
 
 
 def _active_config(args, episodes: int):

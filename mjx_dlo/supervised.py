@@ -48,9 +48,12 @@ class TrainConfig:
     dropped; the order is reshuffled every epoch, so every episode is used."""
     lr: float = 1e-3
     """Adam step size at the start (the paper gives none; PyTorch's default)."""
-    lr_drop: float = 1.0
+    lr_drop: float = 0.5
     """The step is multiplied by this after every lr_patience epochs without a lower validation
-    loss (PyTorch's ReduceLROnPlateau); 1 keeps it constant."""
+    loss (PyTorch's ReduceLROnPlateau); 1 keeps it constant. 0.5 since the thirty-seventh
+    session's trial (benchmarks/cnn_lr_drop.py on the paper preset's three 10,000-episode
+    datasets, 3 seeds each): test MAE 1.9-4.5x lower than the constant step in all 9 pairs
+    (benchmarks/results/cnn_lr_drop_h200_2026-12-22/)."""
     lr_patience: int = 10
     """Epochs without a lower validation loss before each drop of the step (with lr_drop < 1)."""
     seed: int = 0
