@@ -98,12 +98,16 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _given(args, *names: str) -> dict:
+    """The named options the command line set; an unset one (None) leaves the config's own default."""
+    return {k: v for k in names if (v := getattr(args, k)) is not None}
+
+
 def _supervised_config(args):
     from mjx_dlo.supervised import TrainConfig
 
-    given = {k: v for k in ("lr_drop", "lr_patience") if (v := getattr(args, k)) is not None}  # else TrainConfig's
     return TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       seed=args.seed, **given)
+                       seed=args.seed, **_given(args, "lr_drop", "lr_patience"))
 
 
 def _active_config(args, episodes: int):
@@ -112,10 +116,9 @@ def _active_config(args, episodes: int):
                          "use auto, jax or warp")
     from mjx_dlo.active import ActiveConfig
 
-    optional = {"bc_std": args.bc_std} if args.bc_std is not None else {}  # else ActiveConfig's own default
     return ActiveConfig(envs=args.envs or 256, episodes=episodes, seed=args.seed,
                         checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
-                        scene=args.scene, **optional)
+                        scene=args.scene, **_given(args, "bc_std"))
 
 
 def _active(args) -> dict:
