@@ -90,6 +90,12 @@ def parser() -> argparse.ArgumentParser:
                    help="active, preset: the exploration std (pre-tanh) behaviour cloning leaves the policy with "
                         "(default: ActiveConfig.bc_std); a narrower one makes training's physics cheaper "
                         "(README, rollout_iterations)")
+    p.add_argument("--flat-optimiser", action="store_const", const=True,
+                   help="active, preset: each network's gradient clip and Adam on one flat vector of its "
+                        "parameters (ActiveConfig.flat_optimiser; fewer kernel launches per PPO step)")
+    p.add_argument("--no-compile-ahead", dest="compile_ahead", action="store_false",
+                   help="active, preset: compile the training step after behaviour cloning and pretraining, "
+                        "not on a host thread while they run")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "
                         "many seconds")
@@ -118,7 +124,7 @@ def _active_config(args, episodes: int):
 
     return ActiveConfig(envs=args.envs or 256, episodes=episodes, seed=args.seed,
                         checkpoint_every=args.checkpoint_every, episodes_per_update=args.episodes_per_update,
-                        scene=args.scene, **_given(args, "bc_std"))
+                        scene=args.scene, **_given(args, "bc_std", "flat_optimiser"))
 
 
 def _active(args) -> dict:
@@ -126,7 +132,7 @@ def _active(args) -> dict:
 
     config = _active_config(args, args.episodes or 20000)
     return train(args.out or "runs/active", config, impl=args.impl, resume=args.resume, overwrite=args.overwrite,
-                 quiet=args.quiet, time_limit=args.time_limit)
+                 quiet=args.quiet, time_limit=args.time_limit, compile_ahead=args.compile_ahead)
 
 
 def _preset(args) -> dict:
@@ -145,7 +151,7 @@ def _preset(args) -> dict:
     args.envs = preset.envs
     return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
                      _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
-                     quiet=args.quiet, data_root=args.data_root)
+                     quiet=args.quiet, data_root=args.data_root, compile_ahead=args.compile_ahead)
 
 
 def main(argv: list[str] | None = None) -> int:

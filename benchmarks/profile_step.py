@@ -108,6 +108,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE,
                    help="the physics of the episodes (config.SCENES)")
+    p.add_argument("--flat-optimiser", action="store_true",
+                   help="ActiveConfig.flat_optimiser: each network's clip and Adam on one flat vector")
     return p
 
 
@@ -219,7 +221,8 @@ def run(args, env_for=None) -> dict:
 
     def config(envs: int) -> active.ActiveConfig:
         return active.ActiveConfig(envs=envs, episodes=envs, seed=args.seed, episodes_per_update=per_update,
-                                   minibatch=minibatch, buffer=max(args.buffer, envs), scene=args.scene)
+                                   minibatch=minibatch, buffer=max(args.buffer, envs), scene=args.scene,
+                                   flat_optimiser=args.flat_optimiser)
 
     for n in {args.envs, *batches}:  # every batch checked before anything is compiled
         if config(n).buffer % ndev:
@@ -360,8 +363,8 @@ def time_parts(trainer, seed: int, say, save, report: dict, which: tuple[str, ..
     key = jax.random.key_data(jax.random.key(seed + 1))
     dev_key = trainer._device_key
     fns = {
-        "rollout": (trainer.collect, lambda: (learner.agent, learner.normaliser, key, jnp.float32(1.0),
-                                               jnp.asarray(False))),
+        "rollout": (trainer.collect, lambda: (learner.agent, learner.normaliser, key,
+                                               jnp.ones(trainer.config.envs, jnp.float32), jnp.asarray(False))),
         "score": (trainer._sharded(lambda lr, ep: trainer._score(lr, ep)[:2], (spec, P(AXIS)), (P(AXIS), P(AXIS))),
                   lambda: (learner, parts["ep"])),
         "estimator": (trainer._sharded(lambda lr, traj, ep, k: trainer._learn_estimator(lr, traj, ep, dev_key(k)),

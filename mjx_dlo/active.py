@@ -24,6 +24,7 @@ group is up to envs / 32 updates old (PPO's importance ratio and clipping accoun
 
 from __future__ import annotations
 
+import concurrent.futures
 import csv
 import dataclasses
 import functools
@@ -56,6 +57,9 @@ from mjx_dlo.progress import Progress
 AXIS = "data"
 RUN_SCHEMA = 1
 PAPER = {"mae": 0.0192, "rmse": 0.0252, "episodes": 60000}
+EVAL_POLICIES = {"deterministic": 0.0, "sampled": 1.0}
+"""The evaluation's two policies, by the noise scale of their actions: the policy's mean, and
+the policy as it explores in training."""
 WINDOW_EPISODES = 1000
 """Episodes in the moving averages of Fig. 3 and of the logs."""
 
@@ -130,6 +134,12 @@ class ActiveConfig:
     the statistics seen so far)."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip of the PPO and estimator updates."""
+    flat_optimiser: bool = False
+    """Run each network's gradient clip and Adam on one flat vector of its parameters
+    (`optax.flatten`) instead of per parameter array. The arithmetic is the same, up to the
+    order of the norm's sums. A PPO minibatch step then launches fewer kernels: on this CPU's
+    XLA 323 instead of 458, where a GPU is launch-bound for minibatches of 64 transitions.
+    Off until a GPU measures it (README, thirty-eighth session)."""
     checkpoint_every: int = 2048
     """Phase-3 episodes between checkpoints (rounded up to whole iterations): a killed run
     loses at most this many."""
@@ -215,12 +225,17 @@ class Trainer:
                                          preprocess_observations_fn=functools.partial(
                                              running_statistics.normalize, max_abs_value=config.obs_clip))
         self.estimator_model = TrajectoryEstimator(max_steps=max(81, self.steps + 1))
+        flat = optax.flatten if config.flat_optimiser else (lambda t: t)
+
+        def clipped_adam(lr: float, max_norm: float) -> optax.GradientTransformation:
+            return flat(optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(lr)))
+
         self.agent_optimizer = optax.multi_transform(
-            {"policy": optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.policy_lr)),
-             "value": optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.value_lr))},
+            {"policy": clipped_adam(config.policy_lr, config.max_grad_norm),
+             "value": clipped_adam(config.value_lr, config.max_grad_norm)},
             lambda p: ppo_losses.PPONetworkParams(policy=jax.tree.map(lambda _: "policy", p.policy),
                                                     value=jax.tree.map(lambda _: "value", p.value)))
-        self.estimator_optimizer = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.estimator_lr))
+        self.estimator_optimizer = clipped_adam(config.estimator_lr, 1.0)
         # One compile: run eagerly, Flax's initialisers are ~170 small ones (a 2-core CPU: 16.9 s
         # eagerly, 7.3 s jitted, tracing included; one of 184 leaves differs, by 7e-9, rounding).
         self._init = jax.jit(self._fresh)
@@ -267,10 +282,12 @@ class Trainer:
     # -- rollouts (per device) ---------------------------------------------------------------
     def _rollout(self, agent, normaliser, key, noise, scripted):
         """One episode in each of this device's envs. noise scales the policy's Gaussian (0 =
-        its mean, the deterministic policy); scripted (a 0/1 flag) acts as the demonstrator
-        (the Mode-2 expert with `bc_noise`) instead. Every step also records the expert's
-        action ('label'). Returns per-episode arrays, batch first, with a validity flag."""
+        its mean, the deterministic policy), one scale for all envs or one per env
+        (local_envs,); scripted (a 0/1 flag) acts as the demonstrator (the Mode-2 expert with
+        `bc_noise`) instead. Every step also records the expert's action ('label'). Returns
+        per-episode arrays, batch first, with a validity flag."""
         env, dist = self.env, self.network.parametric_action_distribution
+        noise = jnp.broadcast_to(jnp.asarray(noise, jnp.float32), (self.local_envs,))[:, None]
         k_reset, key = jax.random.split(key)
         with jax.named_scope("physics"):
             state = jax.vmap(env.reset)(jax.random.split(k_reset, self.local_envs))
@@ -419,19 +436,25 @@ class Trainer:
 
     @functools.cached_property
     def collect(self):
-        """(agent, normaliser, key, noise, scripted) -> one episode per env, sharded by env."""
+        """(agent, normaliser, key, noise (envs,), scripted) -> one episode per env, sharded by env."""
 
         def fn(agent, normaliser, key, noise, scripted):
             return self._rollout(agent, normaliser, self._device_key(key), noise, scripted)
 
-        return self._sharded(fn, (P(), P(), P(), P(), P()), P(AXIS))
+        return self._sharded(fn, (P(), P(), P(), P(AXIS), P()), P(AXIS))
 
-    def episodes(self, learner: Learner, key: jax.Array, n: int, noise: float, scripted: bool = False) -> dict:
-        """n episodes on the host (whole batches of envs, the extra ones dropped)."""
+    def episodes(self, learner: Learner, key: jax.Array, n: int, noise: float | np.ndarray,
+                 scripted: bool = False) -> dict:
+        """n episodes on the host (whole batches of envs, the extra ones dropped); `noise` is
+        the policy's noise scale for all of them or one per episode (n,)."""
+        envs, batches = self.config.envs, math.ceil(n / self.config.envs)
+        noise = np.broadcast_to(np.asarray(noise, np.float32), (n,))
+        noise = np.concatenate([noise, np.zeros(batches * envs - n, np.float32)])  # the dropped envs'
         out = []
-        for k in jax.random.split(key, math.ceil(n / self.config.envs)):
+        for b, k in enumerate(jax.random.split(key, batches)):
             out.append(jax.device_get(self.collect(learner.agent, learner.normaliser, jax.random.key_data(k),
-                                                   jnp.float32(noise), jnp.asarray(scripted))))
+                                                   jnp.asarray(noise[b * envs:(b + 1) * envs]),
+                                                   jnp.asarray(scripted))))
         return {name: np.concatenate([o[name] for o in out])[:n] for name in out[0]}
 
     # -- phases 1 and 2 ------------------------------------------------------------------------
@@ -522,6 +545,8 @@ def config_spec(config: ActiveConfig) -> dict:
     spec.pop("episodes")  # a resumed run may be extended
     if spec["scene"] == DEFAULT_SCENE:  # the specs of runs made before named scenes stay valid
         del spec["scene"]
+    if not spec["flat_optimiser"]:  # nor do those made before it need it
+        del spec["flat_optimiser"]
     return json.loads(json.dumps(spec))
 
 
@@ -585,14 +610,15 @@ def side_batch(config: ActiveConfig, episodes: int) -> int:
 
 def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
           quiet: bool = False, time_limit: float | None = None, devices=None, eval_episodes: int = 100,
-          eval_seed: int = 12345) -> dict:
+          eval_seed: int = 12345, compile_ahead: bool = True) -> dict:
     """Phases 1-3 into the run directory `out`, then (once finished) `evaluate` on
     `eval_episodes` fresh episodes; returns the summary (also metrics.json).
 
     A run directory that exists needs `resume` (continue from its last checkpoint: the same
     numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
     checkpoint, before an iteration that would not finish in time (status 'paused'), and before
-    an evaluation that would not (phase 1's time standing in for its)."""
+    an evaluation that would not (phase 1's time standing in for its). `compile_ahead`: a fresh
+    run compiles phase 3's step on a host thread while phases 1 and 2 run (False: after them)."""
     started = time.time()
 
     def overruns(seconds: float) -> bool:  # would work of this many seconds end after time_limit?
@@ -602,7 +628,8 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
     env = env_for(config.envs)
     trainer = Trainer(env, config, devices)
-    side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes, eval_episodes))
+    side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes,
+                                       len(EVAL_POLICIES) * eval_episodes))
 
     @functools.cache
     def side() -> Trainer:
@@ -628,12 +655,20 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     history_path = os.path.join(out, "history.csv")
     log = (lambda *a: None) if quiet else (lambda msg: print(msg, flush=True))
 
+    ahead = None  # phase 3's step, compiling on a host thread
     if ckpt.latest() is not None:
         learner, extra = ckpt.restore(trainer.abstract())
         log(f"resumed at iteration {int(learner.iteration)} ({int(learner.episodes)} phase-3 episodes)")
     else:
         learner = trainer.place(trainer.init(jax.random.key(config.seed)))
         extra = {"seconds": {}, "faults": 0}
+        if compile_ahead:  # traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work
+            t0 = time.time()
+            # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that
+            # phases 1-2 keep, so the step's outputs have them too and the evaluation's rollout
+            # (the side batch's, compiled in phase 1) is not compiled again.
+            ahead = _compile_on_a_thread(trainer.iteration.lower(learner))
+            extra["seconds"]["compile_iteration"] = time.time() - t0  # the wait for the rest is added below
         t0 = time.time()
         k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
         demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
@@ -663,8 +698,8 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     window = max(1, round(WINDOW_EPISODES / config.envs))
     phase3 = extra["seconds"].get("joint_training", 0.0)
     if int(learner.iteration) < config.iterations:
-        t0 = time.time()  # compiled ahead, so that iteration times are run times
-        step = trainer.iteration.lower(learner).compile()
+        t0 = time.time()  # compiled before the loop, so that iteration times are run times
+        step = ahead.result() if ahead is not None else trainer.iteration.lower(learner).compile()
         extra["seconds"]["compile_iteration"] = extra["seconds"].get("compile_iteration", 0.0) + time.time() - t0
         log(f"phase 3: training step compiled in {time.time() - t0:.1f} s")
     while int(learner.iteration) < config.iterations:
@@ -713,6 +748,16 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     log(f"{status}: {summary['episodes']} phase-3 episodes; MAE {summary['moving_mae']:.4f}, "
         f"RMSE {summary['moving_rmse']:.4f} (moving averages over the last {summary['window']} episodes)")
     return summary
+
+
+def _compile_on_a_thread(lowered) -> concurrent.futures.Future:
+    """`lowered.compile()` on a host thread of its own: XLA compiles with the GIL released, so
+    the caller's thread meanwhile dispatches device work (phases 1-2) and waits on it."""
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
+    try:
+        return pool.submit(lowered.compile)
+    finally:
+        pool.shutdown(wait=False)  # the thread ends with its one job
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
@@ -789,18 +834,25 @@ def evaluate(run: str, episodes: int = 100, seed: int = 12345, impl: str = "auto
     envs = None
     if spec and spec.get("task") == "active":
         per_update, buffer = spec["config"]["episodes_per_update"], spec["config"]["buffer"]
-        envs = min(per_update * math.ceil(episodes / per_update), buffer // per_update * per_update)
+        envs = min(per_update * math.ceil(len(EVAL_POLICIES) * episodes / per_update),
+                   buffer // per_update * per_update)
     trainer, learner = load(run, impl, env, devices, envs=envs)
     return _evaluate(trainer, learner, episodes, seed, out or os.path.join(run, "eval.json"))
 
 
 def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path: str) -> dict:
+    """`episodes` fresh episodes per policy of EVAL_POLICIES, all in one rollout: a batch of a
+    few hundred envs takes about the time of the episode's sequential physics steps whatever
+    its size, so one rollout of both policies' episodes takes about half the time of one each."""
     out = {"episodes": episodes, "seed": seed, "checkpoint_iteration": int(learner.iteration),
            "phase3_episodes": int(learner.episodes), "paper": PAPER}
+    noise = np.repeat(np.array(list(EVAL_POLICIES.values()), np.float32), episodes)
+    both = trainer.episodes(learner, jax.random.key(seed), len(noise), noise)
+    predicted = trainer.predict(learner, both)
     per_episode = {}
-    for name, noise, k in (("deterministic", 0.0, 0), ("sampled", 1.0, 1)):
-        ep = trainer.episodes(learner, jax.random.fold_in(jax.random.key(seed), k), episodes, noise)
-        pred = trainer.predict(learner, ep)
+    for i, name in enumerate(EVAL_POLICIES):
+        ep = {k: v[i * episodes:(i + 1) * episodes] for k, v in both.items()}
+        pred = predicted[i * episodes:(i + 1) * episodes]
         ok = ep["valid"].astype(bool)
         err = pred[ok] - ep["phi"][ok]
         out[name] = {"eval_mae": float(np.mean(np.abs(err))), "eval_rmse": float(np.sqrt(np.mean(err**2))),

@@ -38,9 +38,11 @@ class Preset:
     active_episodes: int
     """Phase-3 (joint PPO) training episodes (paper: 60,000)."""
     envs: int
-    """Parallel simulated episodes of RL, unless `--envs` says otherwise. The paper's 12,288 run its
-    60,000 episodes as 5 iterations (61,440 episodes, as 15 of 4,096 would): on one H200 joint
-    training took 0.77x the time of 4,096's at the same moving MAE (README, thirty-fifth session)."""
+    """Parallel simulated episodes of RL, unless `--envs` says otherwise. The paper's 12,000 run its
+    60,000 episodes as exactly 5 iterations. Until the thirty-eighth session it was 12,288 (61,440
+    episodes, as 15 of 4,096 would be): on one H200 joint training took 0.77x the time of 4,096's
+    at the same moving MAE (README, thirty-fifth session), and on one H100 112.6-115.0 s per
+    12,288-episode iteration (thirty-eighth), so the 1,440 episodes past the paper's cost ~13 s."""
     generation_envs: int
     """Parallel scripted episodes per generation batch, unless `--generation-envs` says otherwise.
     The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
@@ -48,7 +50,7 @@ class Preset:
     compiled size) at a smaller batch's lower rate. The episodes are the same either way."""
 
 
-PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=12_288, generation_envs=10_240)}
+PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=12_000, generation_envs=10_240)}
 
 PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 """Sec. III-B: the active framework's error on phi over 100 episodes, after 60,000 episodes."""
@@ -56,13 +58,13 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
-              data_root: str | None = None, env=None) -> dict:
+              data_root: str | None = None, env=None, compile_ahead: bool = True) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
     kill-safe), the active stage gets what is left and pauses with a checkpoint. `env`
     replaces the active-perception environment (tests); `data_root` is where the datasets are
-    kept (default `out/modes/data`).
+    kept (default `out/modes/data`); `compile_ahead` is `active.train`'s.
     """
     from mjx_dlo import active, compare
 
@@ -80,7 +82,7 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     if _finished(active_run, active_config):
         return write_stages(out, preset, modes_run, active_run, "finished", active_config.scene)  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
-                           time_limit=left)
+                           time_limit=left, compile_ahead=compile_ahead)
     return write_stages(out, preset, modes_run, active_run, summary["status"], active_config.scene)
 
 

@@ -81,10 +81,19 @@ def trained(tmp_path_factory):
         saved.append(step)
         spy.last = learner  # earlier ones are donated to the next iteration; the last one is not
 
+    compiles = []  # the side batch's rollout compiles after each `episodes` call
+    episodes = active.Trainer.episodes
+
+    def count(self, *args, **kwargs):
+        out = episodes(self, *args, **kwargs)
+        compiles.append(self.collect._cache_size())
+        return out
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(active._Checkpoints, "save", spy)
+        mp.setattr(active.Trainer, "episodes", count)
         summary = active.train(run, CONFIG, env=_env(), quiet=True)
-    return SimpleNamespace(run=run, summary=summary, saved=saved, live=spy.last)
+    return SimpleNamespace(run=run, summary=summary, saved=saved, live=spy.last, collect_compiles=compiles)
 
 
 @pytest.fixture(scope="session")
@@ -101,6 +110,14 @@ def test_history_has_one_finite_row_per_iteration(trained):
     values = np.array([[float(r[k]) for k in METRICS] for r in rows])
     assert np.isfinite(values).all()
     assert sum(float(r["faults"]) for r in rows) > 0  # nan_above made some phase-3 episodes fail
+
+
+def test_the_evaluation_reuses_phase_one_s_rollout(trained):
+    """Phases 1, 2 and the evaluation roll out in one compile of the side batch: the training
+    step, compiled ahead from the live Learner, hands back a Learner of the same types (lowered
+    from `abstract()`, its weak types differed and the evaluation compiled the rollout again:
+    83 s more on this CPU with the real environment)."""
+    assert trained.collect_compiles == [1, 1, 1]
 
 
 def test_metrics_json_summarises_the_finished_run(trained):
@@ -166,6 +183,25 @@ def test_cloning_keeps_the_means_off_the_tanh_tails():
     assert 1.5 < np.abs(loc[..., 0]).max() < 2.2
     assert np.abs(np.tanh(loc) - np.clip(labels, -0.95, 0.95)).max() < 0.05
     assert np.abs(scale - config.bc_std).max() < 0.02  # the exploration noise it was told to leave
+
+
+def test_each_episode_takes_its_own_noise_scale(loaded):
+    """`episodes` with one noise scale per episode (how the evaluation runs both its policies
+    in one rollout): each episode is the one a rollout at its scale alone gives, 0 the mean."""
+    trainer, learner = loaded
+    key = jax.random.key(7)
+    mixed = trainer.episodes(learner, key, 12, np.tile(np.float32([0.0, 1.0]), 6))  # 2 batches of 8
+    for scale, part in ((0.0, slice(0, None, 2)), (1.0, slice(1, None, 2))):
+        alone = trainer.episodes(learner, key, 12, scale)
+        for name in ("raw_action", "obs", "phi", "valid"):
+            np.testing.assert_array_equal(mixed[name][part], alone[name][part], err_msg=f"{name} at {scale}")
+    ok = mixed["valid"].astype(bool)
+    logits = trainer.network.policy_network.apply(learner.normaliser, learner.agent.policy, mixed["obs"][:, :-1])
+    mean = np.asarray(trainer.network.parametric_action_distribution.create_dist(logits).loc)
+    gap = np.abs(mixed["raw_action"] - mean).max(axis=(1, 2))
+    assert ok[0::2].any() and ok[1::2].any()
+    assert np.all(gap[0::2][ok[0::2]] < 1e-5)  # the deterministic policy acts at its mean
+    assert np.all(gap[1::2][ok[1::2]] > 1e-2)  # the sampled one does not
 
 
 def test_faults_leave_parameters_and_buffer_finite(trained, loaded):
@@ -287,6 +323,45 @@ def test_evaluate_fresh_episodes_is_deterministic(trained, tmp_path):
 
 
 # -- pure pieces ---------------------------------------------------------------------------------
+def test_the_flat_optimiser_takes_the_same_steps():
+    """`flat_optimiser`: PPO's and the estimator's clip and Adam on one vector per network take
+    the steps of the per-array optimisers (to float32 rounding), clip included, in a state of
+    fewer arrays; and only a run that sets it records it (older run.json files stay valid)."""
+    per_array = active.Trainer(_env(), CONFIG, jax.devices()[:1])
+    flat = active.Trainer(_env(), dataclasses.replace(CONFIG, flat_optimiser=True), jax.devices()[:1])
+    rng = np.random.default_rng(4)
+    # The Trainer's own (jitted) initialisation; only the networks' parameters are used.
+    fresh = per_array.init(jax.random.key(3))
+    agent, estimator = fresh.agent, fresh.estimator
+    for params, name in ((agent, "agent_optimizer"), (estimator, "estimator_optimizer")):
+        leaves, tree = jax.tree.flatten(params)
+        # Gradients of norm ~10 per network: above both clips (0.5 and 1), so the clip bites.
+        grads = [jax.tree.unflatten(tree, [np.float32(10 / np.sqrt(x.size * len(leaves))) *
+                                           rng.standard_normal(x.shape, np.float32) for x in leaves])
+                 for _ in range(3)]
+        results = []
+        for trainer in (per_array, flat):
+            optimiser = getattr(trainer, name)
+
+            @jax.jit  # one compile: op by op, the optimisers' ~30 arrays dispatch for seconds
+            def steps(p, grads):
+                state = optimiser.init(p)
+                for g in grads:
+                    updates, state = optimiser.update(g, state, p)
+                    p = optax.apply_updates(p, updates)
+                return p, state
+
+            p, state = steps(params, grads)
+            results.append((p, len(jax.tree.leaves(state))))
+        (a, n_per_array), (b, n_flat) = results
+        for x, y, x0 in zip(jax.tree.leaves(a), jax.tree.leaves(b), jax.tree.leaves(params), strict=True):
+            assert np.abs(np.asarray(x) - np.asarray(x0)).max() > 1e-5, name  # the steps moved it
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-7, err_msg=name)
+        assert n_flat < n_per_array, name
+    assert "flat_optimiser" not in active.config_spec(CONFIG)
+    assert active.config_spec(dataclasses.replace(CONFIG, flat_optimiser=True))["flat_optimiser"] is True
+
+
 def _rows(values, steps=2, dim=3):
     values = np.asarray(values, np.float32)
     return jnp.asarray(np.broadcast_to(values[:, None, None], (len(values), steps, dim)).copy())
@@ -491,6 +566,13 @@ def test_train_cli_refuses_bad_active_settings(tmp_path, capsys):
     args = train_cli.parser().parse_args(["--bc-std", "0.05"])
     assert train_cli._active_config(args, 64).bc_std == 0.05
     assert train_cli._active_config(train_cli.parser().parse_args([]), 64).bc_std == active.ActiveConfig().bc_std
+    # --flat-optimiser likewise
+    assert train_cli._active_config(train_cli.parser().parse_args(["--flat-optimiser"]), 64).flat_optimiser is True
+    assert train_cli._active_config(train_cli.parser().parse_args([]), 64).flat_optimiser is False
+    # The training step compiles during phases 1-2 unless --no-compile-ahead (`test_resume...`:
+    # a resumed run's step, compiled after the restore, gives the numbers of `trained`'s, compiled ahead)
+    assert train_cli.parser().parse_args([]).compile_ahead is True
+    assert train_cli.parser().parse_args(["--no-compile-ahead"]).compile_ahead is False
 
 
 def test_eval_cli_refuses_bad_input(trained, tmp_path, capsys):
@@ -556,7 +638,9 @@ def test_real_environment_trains_on_cpu(tmp_path):
                               buffer=8, estimator_batch=2, estimator_replay=1, episodes_per_update=2, minibatch=8,
                               checkpoint_every=2)
     t0 = time.time()
-    summary = active.train(str(tmp_path / "run"), cfg, env=env, quiet=True, devices=jax.devices()[:1])
+    # 4 evaluation episodes per policy, not 100: at 2 envs the default is 100 rollouts on this CPU
+    summary = active.train(str(tmp_path / "run"), cfg, env=env, quiet=True, devices=jax.devices()[:1],
+                           eval_episodes=4)
     rows = _history(tmp_path / "run")
     assert [int(r["iteration"]) for r in rows] == [1, 2]
     assert np.isfinite([[float(r[k]) for k in METRICS] for r in rows]).all()

@@ -87,7 +87,7 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
 
 def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatch, tmp_path):
     """The paper's datasets are generated 10,240 at a time (one batch per mode), whatever RL's
-    batch (12,288); `--generation-envs` sets generation's, `--envs` RL's."""
+    batch (12,000); `--generation-envs` sets generation's, `--envs` RL's."""
     from mjx_dlo import compare
 
     seen = []
@@ -108,3 +108,12 @@ def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatc
         with pytest.raises(Stop):
             train_cli.main(["--preset", "paper", "--out", str(tmp_path / "paper"), *argv])
         assert seen.pop() == want
+
+
+def test_the_paper_preset_trains_the_papers_episodes_in_whole_iterations():
+    """60,000 phase-3 episodes, as the paper: RL's batch divides them, so no iteration runs
+    episodes past the paper's count (12,288 ran 61,440), and whole PPO groups fill it."""
+    paper = preset.PRESETS["paper"]
+    config = active.ActiveConfig(envs=paper.envs, episodes=paper.active_episodes)
+    assert config.iterations * config.envs == paper.active_episodes == 60_000
+    assert config.buffer >= config.envs
