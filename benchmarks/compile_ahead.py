@@ -50,8 +50,9 @@ def one(way: str, impl: str, envs: int) -> dict:
         wall = time.time() - t0
     seconds = summary["seconds"]
     before_loop = sum(seconds.get(k, 0.0) for k in ("behaviour_cloning", "estimator_pretraining", "compile_iteration"))
-    return {"way": way, "impl": impl, "envs": envs, "compile_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR"), "seconds": seconds, "phases_1_2_and_compile": before_loop,
-            "train_wall": wall, "eval": summary["eval"]["seconds"], "backend": jax.default_backend()}
+    return {"way": way, "impl": impl, "envs": envs, "compile_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR"),
+            "seconds": seconds, "phases_1_2_and_compile": before_loop, "train_wall": wall,
+            "eval": summary["eval"]["seconds"], "backend": jax.default_backend()}
 
 
 def main(argv=None) -> int:
@@ -73,8 +74,8 @@ def main(argv=None) -> int:
     if args.way:
         print(json.dumps(one(args.way, args.impl, args.envs)))
         return 0
+    env = dict(os.environ, **({"JAX_COMPILATION_CACHE_DIR": args.compile_cache} if args.compile_cache else {}))
     for way in ways:
-        env = dict(os.environ, **({"JAX_COMPILATION_CACHE_DIR": args.compile_cache} if args.compile_cache else {}))
         run = subprocess.run([sys.executable, __file__, args.out, "--impl", args.impl, "--envs", str(args.envs),
                               "--way", way], capture_output=True, text=True, env=env)
         if run.returncode:

@@ -274,8 +274,8 @@ computes the whole implicit force in that kernel (`bending_solver = "warp_fused"
 right-hand side and blocks too, which are three quarters of the "warp" force's time on one H200
 at 32,768 worlds); on a CPU its force is ~3x the "warp" one's speed, on one H200 1.91x at 32,768
 worlds, and whole episodes (solver tolerance 1e-4) ran 2,028 simulated s per wall s at 49,152
-envs on one H200 and 1,952 on one H100 (README, "The thirty-fifth session's H200 run" and "The thirty-eighth session's H100
-run")."""
+envs on one H200 and 1,952 on one H100 (README, "The thirty-fifth session's H200 run" and "The
+thirty-eighth session's H100 run")."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
 
