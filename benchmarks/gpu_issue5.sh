@@ -28,6 +28,10 @@
 #   bash benchmarks/gpu_issue5.sh profile ENVS [SETTINGS] [VARIANTS] [AT]
 #                                                       MuJoCo Warp's step timed by function and by solver
 #                                                       setting from C-engine states (benchmarks/warp_profile.py)
+#   [BENCH_SECONDS=1] bash benchmarks/gpu_issue5.sh graph_mode ENVS [MODES]
+#                                                       the card's memory and physics throughput per Warp graph
+#                                                       mode (default warp,none), each in its own process with
+#                                                       JAX's pool on demand (implicit_2ms, warp_fused, 1e-4)
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
@@ -134,6 +138,22 @@ case "$1" in
     XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.5} timeout "$limit" python3 benchmarks/warp_profile.py "$root/profile_$2" --envs "$2" ${PROFILE_ARGS---mjx} \
       ${3:+--settings "$3"} ${4:+--variants "$4"} ${5:+--at "$5"} 2>&1 | grep -v "iterations limit" | tail -60
     rc=${PIPESTATUS[0]} ;;
+  graph_mode)
+    # One process per mode (Warp keeps the graphs it captured until the process ends), JAX's pool on
+    # demand so that nvidia-smi's used memory, sampled every 0.2 s, is JAX's and Warp's together; the
+    # bench line has JAX's peak, Warp's pool's peak and the graphs captured (cli.device_memory).
+    rc=0; modes=(${3//,/ }); modes=(${modes[@]:-warp none})
+    for m in "${modes[@]}"; do
+      nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 > "$root/smi_$2_$m.txt" &
+      smi=$!
+      XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "$((limit / ${#modes[@]}))" python3 -m mjx_dlo bench --impl warp \
+        --scene implicit_2ms --bending-solver warp_fused --tolerance 1e-4 --envs "$2" --seconds "${BENCH_SECONDS:-1}" \
+        --graph-mode "$m" --out "$root/graph_mode.jsonl" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -1 \
+        | cut -c1-1500
+      rc=$((rc | PIPESTATUS[0]))
+      kill "$smi"; wait "$smi" 2>/dev/null
+      echo "$m: nvidia-smi peak $(sort -n "$root/smi_$2_$m.txt" | tail -1) MiB at $2 envs"
+    done ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
       ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20

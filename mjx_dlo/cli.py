@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from mjx_dlo.config import DEFAULT_SCENE, E_MAX, E_MIN, MODES, PROBE, SCENE, SCENES, Scene, phi_from_stiffness
+from mjx_dlo.config import (DEFAULT_SCENE, E_MAX, E_MIN, GRAPH_MODES, MODES, PROBE, SCENE, SCENES, Scene,
+                            phi_from_stiffness)
 from mjx_dlo.errors import InputError, report
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo.rod import INTEGRATIONS as BENDING
@@ -194,6 +195,9 @@ def parser() -> argparse.ArgumentParser:
                        help="simulated seconds per environment to time (after one warm-up step); default the "
                             "whole episode: the solver's work differs by phase (benchmarks/solver_phases.py)")
     bench.add_argument("--mode", type=_mode, default=2)
+    bench.add_argument("--graph-mode", choices=GRAPH_MODES,
+                       help="warp: how Warp runs MuJoCo Warp's step (default MJX's: warp on a GPU); the same "
+                            "physics, other memory and launch costs (one per process: captured graphs stay)")
     bench.add_argument("--njmax", type=_positive(int),
                        help="MuJoCo Warp's constraint rows per world (default: the simulator's bound)")
     bench.add_argument("--training", action="store_true",
@@ -440,7 +444,8 @@ def bench(args) -> dict:
                    for fz in args.factorization for n in args.envs]
     for config in configs:
         result = bench_training(**config, iterations=args.iterations, scene=args.scene) if args.training else \
-            bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax, base=base)
+            bench_physics(**config, seconds=args.seconds, mode=args.mode, njmax=args.njmax, base=base,
+                          graph_mode=args.graph_mode)
         line = json.dumps(result)
         print(line, flush=True)
         if args.out:
@@ -453,12 +458,14 @@ def bench(args) -> dict:
 def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: float, mode: int,
                   base: Scene = SCENE, njmax: int | None = None, jacobian: str | None = None,
                   tolerance: float | None = None, factorization: str = FACTORIZATIONS[0],
-                  finger_solref: float | None = None, bending_solver: str | None = None) -> dict:
+                  finger_solref: float | None = None, bending_solver: str | None = None,
+                  graph_mode: str | None = None) -> dict:
     """Physics throughput of the full Panda-and-cable scene under Mode `mode`'s script; `base`
     gives every scene field but the bending integration, the time step and (if given) the
     Jacobian layout, solver tolerance, finger contacts' time constant [s] and implicit bending's
-    banded solver; `njmax` MuJoCo Warp's constraint rows per world and
-    `factorization` its Newton factorization (both `Simulator`'s)."""
+    banded solver; `njmax` MuJoCo Warp's constraint rows per world,
+    `factorization` its Newton factorization and `graph_mode` how Warp runs its step (all
+    `Simulator`'s). The line ends with the device's memory (`device_memory`)."""
     import jax
     import jax.numpy as jnp
 
@@ -470,7 +477,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
                                 finger_solref=(finger_solref or base.finger_solref[0], base.finger_solref[1]),
                                 bending_solver=bending_solver or base.bending_solver)
     try:
-        sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax, factorization=factorization)
+        sim = Simulator(impl=impl, scene=scene, nworld=envs, njmax=njmax, factorization=factorization,
+                        graph_mode=graph_mode)
     except ValueError as e:  # the engine refuses a setting (MuJoCo Warp: no dense Jacobian for nv > 60)
         raise InputError(f"{impl} cannot run this scene: {e}") from None
     plan = probes.plan(mode, scene=scene, probe=PROBE)
@@ -498,8 +506,26 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
         "finger_solref": scene.finger_solref[0], "factorization": sim.factorization, "device": str(jax.devices()[0]),
         "seconds": steps / scene.control_hz, "wall_s": wall,
         "warmup_s": compile_s, "finite": bool(np.isfinite(np.asarray(state.data.qpos)).all()),
-        **({"njmax": njmax} if njmax else {}),
+        **({"njmax": njmax} if njmax else {}), "graph_mode": sim.graph_mode, **device_memory(),
     }
+
+
+def device_memory() -> dict:
+    """Where the device's memory went, for the batch-size limit: JAX's peak in its own pool, Warp's
+    stream-ordered pool's peak and the CUDA graphs Warp has captured for JAX (each may hold its own
+    temporaries); on a CPU, empty."""
+    import jax
+
+    device = jax.devices()[0]
+    if device.platform != "gpu":
+        return {}
+    import warp as wp
+    from warp._src.jax import ffi as warp_ffi
+
+    stats = device.memory_stats() or {}
+    return {"jax_peak_bytes": stats.get("peak_bytes_in_use"), "jax_limit_bytes": stats.get("bytes_limit"),
+            "warp_pool_peak_bytes": wp.get_mempool_used_mem_high("cuda:0"),
+            "warp_graphs": sum(len(c.captures) for c in list(warp_ffi._FFI_CALLABLE_REGISTRY.values()))}
 
 
 def bench_training(envs: int, impl: str, iterations: int, scene: str = DEFAULT_SCENE,

@@ -346,3 +346,14 @@ class Identification:
 
 
 IDENTIFICATION = Identification()
+
+
+GRAPH_MODES = ("warp", "warp_staged_ex", "jax", "none")
+"""Warp's CUDA-graph modes for MuJoCo Warp's step (`warp.JaxCallableGraphMode`, lower case):
+"warp" (MJX's GPU default) captures one graph per distinct set of buffer addresses it sees (up to
+32 kept) and replays it; "warp_staged_ex" captures one graph over staging copies of the buffers;
+"jax" leaves capture to XLA (none unless XLA's command buffers take custom calls); "none"
+launches every kernel from Python at every call (the solver's loop then asks the host when to
+stop). `Simulator(graph_mode=...)` and `bench --graph-mode` take one (None: MJX's default). On one
+H100 (thirty-ninth session, 16,384 envs) the card's memory was the same under "warp" (11 graphs) as
+under "none", so the graphs share their temporaries, and "none" ran at 0.67x: the default stays."""

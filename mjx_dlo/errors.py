@@ -34,8 +34,9 @@ def report(e: Exception) -> int:
         found = _OUT_OF_MEMORY.search(message)
         if found is None:
             raise e
-        message = (f"out of device memory ({found.group(0).strip()}): the batch is too big for this device, "
-                   "use fewer --envs (MuJoCo Warp allocates outside JAX's pool, which takes 75 % of a GPU "
-                   "unless XLA_PYTHON_CLIENT_MEM_FRACTION says less)")
+        message = (f"out of device memory ({found.group(0).strip()}): the batch does not fit beside what "
+                   "is allocated: use fewer --envs, or XLA_PYTHON_CLIENT_PREALLOCATE=false (MuJoCo Warp "
+                   "allocates outside JAX's pool, which takes 75 % of a GPU at start unless told to grow as "
+                   "needed)")
     print(f"error: {message}", file=sys.stderr)
     return 2

@@ -32,7 +32,7 @@ from mujoco import mjx
 from mjx_dlo import _mjx_fix, _warp_newton, controller, probes, rod
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo._xla import classic_jit
-from mjx_dlo.config import CABLE, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
+from mjx_dlo.config import CABLE, GRAPH_MODES, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
 from mjx_dlo.scene import SceneIndex, build_model
 
 _mjx_fix.install()  # before any step is traced
@@ -64,26 +64,41 @@ class SimState:
     step: jax.Array  # () control steps taken since t = 0
 
 
+def warp_graph_mode(name: str):
+    """The `warp.JaxCallableGraphMode` named by a `GRAPH_MODES` entry."""
+    import warp as wp
+
+    return getattr(wp.JaxCallableGraphMode, name.upper())
+
+
 class Simulator:
     """Physics of the Panda-and-cable scene, batched with vmap."""
 
     def __init__(self, impl: str = "auto", cable: Cable = CABLE, scene: Scene = SCENE,
                  panda: Panda = PANDA, probe: Probe = PROBE, nworld: int | None = None,
-                 njmax: int | None = None, factorization: str = FACTORIZATIONS[0]):
+                 njmax: int | None = None, factorization: str = FACTORIZATIONS[0],
+                 graph_mode: str | None = None):
         """`njmax`: MuJoCo Warp's constraint rows per world (default `constraints_per_world`);
         a bound below an episode's rows drops constraints, so it is a benchmark's knob.
         `factorization` (warp only): how MuJoCo Warp's Newton solver factorizes its Hessian,
         "structured" (`mjx_dlo._warp_newton`: the rod's band and the arm's arrow only; faster
         on a GPU) or "dense" (MuJoCo Warp's own); the same solution but for float32 rounding. It
-        is set for the whole process, so the last Simulator built decides."""
+        is set for the whole process, so the last Simulator built decides.
+        `graph_mode` (warp only): how Warp runs MuJoCo Warp's step inside the XLA program, one of
+        `GRAPH_MODES` (default MJX's: "warp" on a GPU, "jax" on a CPU); the same physics, other
+        memory and launch costs."""
         if factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
+        if graph_mode is not None and graph_mode not in GRAPH_MODES:
+            raise ValueError(f"graph mode {graph_mode!r} is not one of {', '.join(GRAPH_MODES)}")
         self.cable, self.scene, self.panda, self.probe = cable, scene, panda, probe
         self.impl = resolve_impl(impl)
         self.mj_model = build_model(cable, scene, panda)
         self.index = SceneIndex.of(self.mj_model, cable)
         self.kinematics = controller.arm_kinematics()
-        self.model = mjx.put_model(self.mj_model, impl=self.impl)
+        self.graph_mode = graph_mode if self.impl == "warp" else None
+        modes = {"graph_mode": warp_graph_mode(graph_mode)} if self.graph_mode else {}
+        self.model = mjx.put_model(self.mj_model, impl=self.impl, **modes)
         extra = {}
         self.factorization = factorization if self.impl == "warp" else None
         if self.impl == "warp":

@@ -78,6 +78,7 @@ def test_unknown_command_and_bad_bench_args():
     assert cli.main(["bench", "--scene", "fast"]) == 2
     assert cli.main(["bench", "--bending-solver", "thomas,gauss"]) == 2
     assert cli.main(["bench", "--factorization", "dense,sparse"]) == 2
+    assert cli.main(["bench", "--graph-mode", "cuda"]) == 2
     assert cli.main(["bench", "--impl", "gpu"]) == 2
     assert cli.main(["bench", "--out", "/nonexistent/dir/bench.jsonl", "--envs", "1"]) == 2
     assert cli.main(["bench", "--training", "--bc-std", "0.2,0"]) == 2
@@ -115,6 +116,23 @@ def test_the_device_out_of_memory_is_one_error_line(monkeypatch, capsys):
     monkeypatch.setitem(cli.COMMANDS, "bench", fails("INTERNAL: a bug"))
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["bench"])
+
+
+def test_the_graph_mode_reaches_mujoco_warp_and_the_bench_line(capsys):
+    """`--graph-mode` sets how Warp runs MuJoCo Warp's step in the MJX model the bench steps, and
+    its line says which ran; the Simulator refuses an unknown mode; on a CPU the line has no
+    device memory (`device_memory` reads a GPU's)."""
+    import warp as wp
+
+    from mjx_dlo.sim import Simulator
+
+    with pytest.raises(ValueError, match="graph mode 'cuda'"):
+        Simulator(impl="warp", graph_mode="cuda")
+    assert Simulator(impl="warp", graph_mode="none").model.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+    assert cli.main(["bench", "--impl", "warp", "--envs", "1", "--seconds", "0.1", "--graph-mode", "none"]) == 0
+    line = json.loads(next(t for t in capsys.readouterr().out.splitlines() if t.startswith("{")))  # Warp prints too
+    assert line["graph_mode"] == "none" and line["finite"] and "warp_graphs" not in line
+    assert cli.device_memory() == {}
 
 
 def test_bench_training_runs_each_exploration_width(monkeypatch):
