@@ -19,7 +19,10 @@ contact forces).
 from __future__ import annotations
 
 import functools
+import os
+import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -64,6 +67,44 @@ class SimState:
     step: jax.Array  # () control steps taken since t = 0
 
 
+WARP_STEP_MODULES = tuple(f"mujoco.mjx.third_party.mujoco_warp._src.{name}" for name in (
+    "smooth", "passive", "derivative", "forward", "solver", "support", "constraint")) + ("mujoco.mjx.warp.ffi",)
+"""The Warp modules, defined at import, whose kernels a step of this scene loads at its first call
+(Warp's "Module ... load" lines; tests/test_cli.py checks the list). On a bare machine Warp builds
+each then, one after another: 21.2 s of the 35.0 s of builds on the 2-core CPU (smooth 7.4 s
+alone); the rest are kernels made by factories at that call."""
+
+
+def build_warp_modules(bending_solver: str | None = None, workers: int | None = None) -> float:
+    """Builds (or loads from Warp's kernel cache) `WARP_STEP_MODULES`, and implicit bending's
+    Warp kernel for `bending_solver` ("warp" or "warp_fused"; others have none), on the devices JAX
+    computes on, in `workers` threads (default one per CPU core: Warp's compilers run outside the
+    GIL), so that the first step does not build them one after another. Returns the seconds it
+    took. On the 2-core CPU, from an empty Warp cache (implicit_2ms_warp_fused, 2 envs): this 14.5 s
+    and the first step 30.8 s, against a first step of 49.3 s without it (README)."""
+    import warp as wp
+    from warp._src.context import user_modules
+
+    from mjx_dlo import _warp_rod
+
+    t0 = time.perf_counter()
+    wp.init()
+    devices = list(dict.fromkeys("cpu" if d.platform == "cpu" else f"cuda:{d.local_hardware_id}"
+                                 for d in jax.local_devices()))
+    workers = workers or os.cpu_count() or 1
+    modules = [user_modules[name] for name in WARP_STEP_MODULES if name in user_modules]
+    with ThreadPoolExecutor(max_workers=2) as pool:  # MuJoCo Warp's modules beside the bending kernel
+        jobs = [pool.submit(wp.force_load, device=devices, modules=modules, max_workers=workers)]
+        factory = {"warp": _warp_rod._solver, "warp_fused": _warp_rod._fused}.get(bending_solver)
+        if factory is not None:
+            kernel = factory()
+            jobs.append(pool.submit(wp.force_load, device=devices, modules=[kernel.kernel.module],
+                                    block_dim=kernel.block_dim, max_workers=1))
+        for job in jobs:
+            job.result()
+    return time.perf_counter() - t0
+
+
 def warp_graph_mode(name: str):
     """The `warp.JaxCallableGraphMode` named by a `GRAPH_MODES` entry."""
     import warp as wp
@@ -106,6 +147,9 @@ class Simulator:
             # MuJoCo Warp allocates contacts for all worlds at once.
             extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=njmax or self.constraints_per_world())
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
+        if self.impl == "warp":
+            implicit = scene.bending_integration == "implicit"
+            build_warp_modules(scene.bending_solver if implicit else None)
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
         self.rest_lengths = jnp.full(cable.segments, cable.segment_length)
         self.vertex_masses = jnp.asarray(self.index.vertex_masses(self.mj_model), jnp.float32)

@@ -121,18 +121,27 @@ def test_the_device_out_of_memory_is_one_error_line(monkeypatch, capsys):
 def test_the_graph_mode_reaches_mujoco_warp_and_the_bench_line(capsys):
     """`--graph-mode` sets how Warp runs MuJoCo Warp's step in the MJX model the bench steps, and
     its line says which ran; the Simulator refuses an unknown mode; on a CPU the line has no
-    device memory (`device_memory` reads a GPU's)."""
+    device memory (`device_memory` reads a GPU's). And `build_warp_modules` leaves the step no
+    module defined at import to build: every one the step loads is in `WARP_STEP_MODULES`."""
     import warp as wp
+    from warp._src.context import user_modules
 
-    from mjx_dlo.sim import Simulator
+    from mjx_dlo.sim import WARP_STEP_MODULES, Simulator, build_warp_modules
 
     with pytest.raises(ValueError, match="graph mode 'cuda'"):
         Simulator(impl="warp", graph_mode="cuda")
     assert Simulator(impl="warp", graph_mode="none").model.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+    assert build_warp_modules("warp_fused") >= 0
+    loaded = {name: set(m.execs) for name, m in user_modules.items()}
+    assert all(loaded.get(name) for name in WARP_STEP_MODULES if name in user_modules)
     assert cli.main(["bench", "--impl", "warp", "--envs", "1", "--seconds", "0.1", "--graph-mode", "none"]) == 0
     line = json.loads(next(t for t in capsys.readouterr().out.splitlines() if t.startswith("{")))  # Warp prints too
     assert line["graph_mode"] == "none" and line["finite"] and "warp_graphs" not in line
     assert cli.device_memory() == {}
+    # modules that exist at import and that the step loaded only now (factory-made kernels are new)
+    late = [name for name, m in user_modules.items()
+            if name in loaded and set(m.execs) != loaded[name] and name.startswith(("mujoco", "mjx_dlo"))]
+    assert late == [], f"the step built {late}: add them to WARP_STEP_MODULES"
 
 
 def test_bench_training_runs_each_exploration_width(monkeypatch):

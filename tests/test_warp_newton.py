@@ -159,6 +159,7 @@ def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scen
     pytest.importorskip("warp")
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
+    wn.uninstall()  # a warp Simulator built earlier in this process installed it
     own, own_fill = solver._cholesky_factorize_solve, solver._update_gradient_init_h_sparse
     try:
         assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)
