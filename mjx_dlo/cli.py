@@ -512,8 +512,8 @@ def bench_physics(envs: int, impl: str, bending: str, timestep: float, seconds: 
 
 def device_memory() -> dict:
     """Where the device's memory went, for the batch-size limit: JAX's peak in its own pool, Warp's
-    stream-ordered pool's peak and the CUDA graphs Warp has captured for JAX (each may hold its own
-    temporaries); on a CPU, empty."""
+    stream-ordered pool's peak (the captured graphs' memory is not in it) and the number of CUDA
+    graphs Warp has captured for JAX (on one H100 they shared their temporaries); on a CPU, empty."""
     import jax
 
     device = jax.devices()[0]
