@@ -602,10 +602,15 @@ def make_env(impl: str, envs_per_device: int, scene: str = DEFAULT_SCENE):
     return ActiveProbe(impl=impl, nworld=envs_per_device, scene=SCENES[scene])
 
 
+def whole_groups(episodes: int, per_update: int) -> int:
+    """The fewest envs, in whole PPO groups of `per_update`, that hold `episodes`."""
+    return per_update * math.ceil(episodes / per_update)
+
+
 def side_batch(config: ActiveConfig, episodes: int) -> int:
     """The smallest batch of whole PPO groups that holds `episodes`: phases 1-2 and the
     evaluation roll out their few hundred episodes in it, not in a batch of thousands."""
-    return min(config.envs, config.episodes_per_update * math.ceil(episodes / config.episodes_per_update))
+    return min(config.envs, whole_groups(episodes, config.episodes_per_update))
 
 
 def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
@@ -834,8 +839,7 @@ def evaluate(run: str, episodes: int = 100, seed: int = 12345, impl: str = "auto
     envs = None
     if spec and spec.get("task") == "active":
         per_update, buffer = spec["config"]["episodes_per_update"], spec["config"]["buffer"]
-        envs = min(per_update * math.ceil(len(EVAL_POLICIES) * episodes / per_update),
-                   buffer // per_update * per_update)
+        envs = min(whole_groups(len(EVAL_POLICIES) * episodes, per_update), buffer // per_update * per_update)
     trainer, learner = load(run, impl, env, devices, envs=envs)
     return _evaluate(trainer, learner, episodes, seed, out or os.path.join(run, "eval.json"))
 
