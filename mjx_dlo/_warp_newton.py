@@ -22,6 +22,12 @@ Warp's own code. The factor's band rows live in MuJoCo Warp's own `hfactor` work
 are indexed by constants only, so that a GPU keeps them in registers (sm_90: 165 registers, no
 stack frame, no spills: `benchmarks/kernel_resources.py`).
 
+Where the plan takes every solve, the solver's context holds `hfactor` at the size of that
+workspace only (`_create_solver_context`): MuJoCo Warp sizes it for its dense factor, nv_pad^2
+floats per world (100 kB here, 8.4 GB at 81,920 worlds), and each CUDA graph MJX captures around
+a step keeps the context it was captured with (on one H100 the bench at 81,920 worlds went from
+17.3 to 33.7 to 50.7 GB in steps of h and hfactor, 16.8 GB a context, and ran out of memory).
+
 It also replaces the kernel that fills H = M before J' D J is added
 (`solver._update_gradient_init_h_sparse`): for the planned model it writes the pattern's entries
 only, the next heaviest kernel on the CPU once the factorization is structured. Where MuJoCo
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 
 import mujoco
 import numpy as np
@@ -47,6 +54,8 @@ own, kept for comparison (README, "A structured Newton factorization")."""
 
 _ORIGINAL = None
 _ORIGINAL_FILL = None
+_ORIGINAL_CONTEXT = None
+_CONTEXT_LOCK = threading.Lock()
 _PLANS: dict[int, "ArrowBand"] = {}
 _FILL: "ArrowBand | None" = None
 """The plan whose H MuJoCo Warp's sparse Newton path fills in its pattern only (the first
@@ -344,6 +353,37 @@ def _factorize_solve(m, d, ctx, skip_unchanged: bool = False, skip_noflip: bool 
     factorize_solve(split, ctx.done, ctx.h, ctx.grad, workspace, ctx.search, ctx.search_dot, ctx.newton_decrement)
 
 
+def _takes_every_solve(m, split: "ArrowBand | None") -> bool:
+    """Whether every factorization of a solve on MuJoCo Warp model `m` goes to `split`'s kernel
+    (`_factorize_solve`'s fallbacks aside from the context's size: the incremental Hessian of
+    pyramidal cones and sleeping dofs' compaction go to MuJoCo Warp's dense factor)."""
+    from mujoco.mjx.third_party.mujoco_warp._src import solver, types
+
+    return (split is not None and m.opt.solver == types.SolverType.NEWTON and not solver._use_incremental(m)
+            and not m.opt.enableflags & types.EnableBit.SLEEP)
+
+
+def _create_solver_context(m, d):
+    """MuJoCo Warp's `solver._create_solver_context`, with `hfactor` (nworld, 1,
+    workspace_entries) where the structured factorization takes every solve of `m`: it is that
+    kernel's workspace and nothing else reads it. Elsewhere MuJoCo Warp's own context."""
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    split = _PLANS.get(m.nv)
+    if not _takes_every_solve(m, split):
+        return _ORIGINAL_CONTEXT(m, d)
+    import warp as wp
+
+    with _CONTEXT_LOCK:  # the dense factor's size test reads this module constant
+        dim, solver._BLOCK_CHOLESKY_DIM = solver._BLOCK_CHOLESKY_DIM, m.nv
+        try:
+            ctx = _ORIGINAL_CONTEXT(m, d)  # every array but hfactor, which it leaves (nworld, 0, 0)
+        finally:
+            solver._BLOCK_CHOLESKY_DIM = dim
+    ctx.hfactor = wp.empty((d.nworld, 1, split.workspace_entries), dtype=float)
+    return ctx
+
+
 def factorize_solve(split: ArrowBand, done, h, grad, workspace, search, search_dot, newton_decrement) -> None:
     """For each world not `done`: factorize h (nworld, >= nv, >= nv; upper triangle read) in the
     pattern of `split` into `workspace` (>= workspace_entries, nworld), then search = -h^-1 grad,
@@ -475,12 +515,14 @@ def install(mjm: mujoco.MjModel) -> ArrowBand | None:
         return None
     if _PLANS.get(mjm.nv, split) != split:
         raise ValueError(f"a different Hessian structure is already installed for nv = {mjm.nv}")
-    global _ORIGINAL, _ORIGINAL_FILL, _FILL
+    global _ORIGINAL, _ORIGINAL_FILL, _ORIGINAL_CONTEXT, _FILL
     if _ORIGINAL is None:
         _ORIGINAL = solver._cholesky_factorize_solve
         solver._cholesky_factorize_solve = _factorize_solve
         _ORIGINAL_FILL = solver._update_gradient_init_h_sparse
         solver._update_gradient_init_h_sparse = _init_h
+        _ORIGINAL_CONTEXT = solver._create_solver_context
+        solver._create_solver_context = _create_solver_context
     _PLANS[mjm.nv] = split
     if _FILL is None:
         _FILL = split
@@ -498,12 +540,13 @@ def use(mjm: mujoco.MjModel, factorization: str) -> ArrowBand | None:
 
 def uninstall() -> None:
     """MuJoCo Warp's own dense factorization for every model again."""
-    global _ORIGINAL, _ORIGINAL_FILL, _FILL
+    global _ORIGINAL, _ORIGINAL_FILL, _ORIGINAL_CONTEXT, _FILL
     from mujoco.mjx.third_party.mujoco_warp._src import solver
 
     if _ORIGINAL is not None:
         solver._cholesky_factorize_solve = _ORIGINAL
         solver._update_gradient_init_h_sparse = _ORIGINAL_FILL
-        _ORIGINAL = _ORIGINAL_FILL = None
+        solver._create_solver_context = _ORIGINAL_CONTEXT
+        _ORIGINAL = _ORIGINAL_FILL = _ORIGINAL_CONTEXT = None
     _FILL = None
     _PLANS.clear()

@@ -123,7 +123,8 @@ def _atomic_write(path: str, write) -> None:
 SCENE_HELP = ("the physics of every episode: explicit_1ms (the scene of everything by default) or implicit_2ms "
               "(half the steps; positions within 1 mm, derivatives in E rougher: README); implicit_2ms_warp is "
               "implicit_2ms with its banded solve in one Warp kernel, implicit_2ms_warp_fused with its whole "
-              "bending force in one (both for GPUs)")
+              "bending force in one (both for GPUs), implicit_2ms_warp_fused_tol1e-4 that with solver tolerance "
+              "1e-4 (MuJoCo Warp only)")
 """`--scene`'s help wherever a command runs episodes in a named scene (generate, train.py)."""
 
 

@@ -256,6 +256,7 @@ SCENES = {
     "implicit_2ms": _IMPLICIT_2MS,
     "implicit_2ms_warp": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp"),
     "implicit_2ms_warp_fused": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused"),
+    "implicit_2ms_warp_fused_tol1e-4": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused", tolerance=1e-4),
 }
 """Named scenes a dataset, a training run or the paper preset can run in (`--scene`).
 explicit_1ms is the scene of everything by default. implicit_2ms takes half the physics steps
@@ -275,7 +276,12 @@ right-hand side and blocks too, which are three quarters of the "warp" force's t
 at 32,768 worlds); on a CPU its force is ~3x the "warp" one's speed, on one H200 1.91x at 32,768
 worlds, and whole episodes (solver tolerance 1e-4) ran 2,028 simulated s per wall s at 49,152
 envs on one H200 and 1,952 on one H100 (README, "The thirty-fifth session's H200 run" and "The
-thirty-eighth session's H100 run")."""
+thirty-eighth session's H100 run"). implicit_2ms_warp_fused_tol1e-4 is that scene with the
+solver tolerance of goal 1's bench, 1e-4 for 1e-6: in MuJoCo Warp (float32) it moves tracked nodes
+by 0.02 mm and its worst episode stays 0.91 mm from the C engine's 0.25 ms reference (0.89 at
+1e-6), with ~10 % fewer Newton iterations in a batch (README, "Implicit bending and the time
+step"); it is a scene for MuJoCo Warp only: the C engine's float64 solve stops much earlier at
+1e-4 and moves nodes by 4.1 mm."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
 

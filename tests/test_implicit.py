@@ -345,3 +345,15 @@ def test_the_warp_scenes_are_implicit_2ms_with_a_warp_kernel(name, solver):
     assert a.shape == b.shape == (81, 75) and np.isfinite(b).all()
     gap = np.abs(a - b).max()
     assert 0 < gap < 5e-4, gap
+
+
+def test_the_tolerance_scene_is_the_fused_scene_with_goal_ones_solver_tolerance():
+    """`--scene implicit_2ms_warp_fused_tol1e-4` differs from implicit_2ms_warp_fused in the solver
+    tolerance alone (1e-4, the bench's of issue 5's goal 1, whose accuracy in MuJoCo Warp the
+    README's timestep table measures), and a dataset made in it is another dataset."""
+    from mjx_dlo.config import scene_identity
+
+    scene, fused = SCENES["implicit_2ms_warp_fused_tol1e-4"], SCENES["implicit_2ms_warp_fused"]
+    assert scene.tolerance == 1e-4 and fused.tolerance == 1e-6
+    assert dataclasses.replace(scene, tolerance=fused.tolerance) == fused
+    assert scene_identity(scene) != scene_identity(fused)

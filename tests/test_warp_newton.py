@@ -161,10 +161,12 @@ def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scen
 
     wn.uninstall()  # a warp Simulator built earlier in this process installed it
     own, own_fill = solver._cholesky_factorize_solve, solver._update_gradient_init_h_sparse
+    own_context = solver._create_solver_context
     try:
         assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)
         assert solver._cholesky_factorize_solve is wn._factorize_solve
         assert solver._update_gradient_init_h_sparse is wn._init_h
+        assert solver._create_solver_context is wn._create_solver_context
         assert wn._init_h(True) is own_fill(True)  # the compact path's H keeps MuJoCo Warp's fill
         assert wn.install(scene_model) == wn.ArrowBand(156, 147, 5)  # again: the same, no stacking
         other = wn.ArrowBand(156, 140, 9)
@@ -175,6 +177,39 @@ def test_install_replaces_and_uninstall_restores_mujoco_warps_factorization(scen
         wn.uninstall()
     assert solver._cholesky_factorize_solve is own and not wn._PLANS
     assert solver._update_gradient_init_h_sparse is own_fill and wn._FILL is None
+    assert solver._create_solver_context is own_context
+
+
+@pytest.mark.parametrize("cone", ["elliptic", "pyramidal"])
+def test_the_solver_context_holds_the_structured_workspace_only_where_it_takes_every_solve(scene_model, cone):
+    """hfactor is the structured kernel's workspace, (nworld, 1, workspace_entries), instead of
+    MuJoCo Warp's dense (nworld, nv_pad, nv_pad), for the planned model; pyramidal cones take
+    the incremental Hessian, whose dense factor MuJoCo Warp keeps, so they keep its context.
+    Every other array is MuJoCo Warp's own, at its own shape."""
+    wp = pytest.importorskip("warp")
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+    from mujoco.mjx.third_party.mujoco_warp._src import solver
+
+    wp.set_device("cpu")
+    mjm = build_model()
+    mjm.opt.cone = getattr(mujoco.mjtCone, f"mjCONE_{cone.upper()}")
+    m = mjw.put_model(mjm)
+    d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=3, naconmax=3 * 8, njmax=64)
+    wn.uninstall()
+    own = solver._create_solver_context(m, d)
+    try:
+        split = wn.install(mjm)
+        ctx = solver._create_solver_context(m, d)
+        assert solver._BLOCK_CHOLESKY_DIM == 32  # put back after the call
+    finally:
+        wn.uninstall()
+    assert own.hfactor.shape == (3, m.nv_pad, m.nv_pad)
+    structured = cone == "elliptic"
+    assert ctx.hfactor.shape == ((3, 1, split.workspace_entries) if structured else own.hfactor.shape)
+    for field in dataclasses.fields(ctx):
+        mine, theirs = getattr(ctx, field.name), getattr(own, field.name)
+        if field.name != "hfactor" and hasattr(theirs, "shape"):
+            assert mine.shape == theirs.shape, field.name
 
 
 @pytest.mark.slow
