@@ -66,9 +66,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data-root", help="where compare-modes keeps or finds its datasets (default RUN/data)")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the generated datasets")
     p.add_argument("--envs", type=_positive(int),
-                   help="parallel simulated episodes (default 256); preset: RL's batch (default the preset's own)")
+                   help="parallel simulated episodes (default 256; compare-modes: per mode, MJX simulating the modes' "
+                        "batches as one); preset: RL's batch (default the preset's own)")
     p.add_argument("--generation-envs", type=_positive(int),
-                   help="preset: parallel scripted episodes per generation batch (default the preset's own)")
+                   help="preset: parallel scripted episodes of each mode per generation batch (default the preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
     p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE, help=SCENE_HELP)
     p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")

@@ -67,17 +67,24 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     def clock(stage: str, t0: float) -> None:
         timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
 
-    # 1. One dataset per mode (generation continues where a killed run stopped).
-    data_dirs = {}
+    # 1. One dataset per mode (generation continues where a killed run stopped). MJX runs the
+    # modes' batches together, `envs` episodes of each in one simulated batch (a GPU's rate
+    # grows with the batch); the C engine runs them one mode after another.
     modes = tuple(by_key)  # from here on: 1, 2, 3 or "designed"
-    for m in modes:
-        data_dirs[m] = os.path.join(data_root, f"mode{m}")
+    data_dirs = {m: os.path.join(data_root, f"mode{m}") for m in modes}
+    gens = {m: datasets.Generation.of(by_key[m], seed=data_seed, impl=impl, scene=scene) for m in modes}
+    if impl == "native" or len(modes) == 1:
+        for m in modes:
+            t0 = time.perf_counter()
+            meta = datasets.generate(data_dirs[m], gens[m], episodes, envs=envs, quiet=quiet)
+            clock(f"generate_mode{m}_s", t0)
+            timings[f"rejected_mode{m}"] = meta["rejected"]
+    else:
         t0 = time.perf_counter()
-        meta = datasets.generate(data_dirs[m], datasets.Generation.of(by_key[m], seed=data_seed, impl=impl,
-                                                                            scene=scene), episodes,
-                                 envs=envs, quiet=quiet)
-        clock(f"generate_mode{m}_s", t0)
-        timings[f"rejected_mode{m}"] = meta["rejected"]
+        metas = datasets.generate_together([(data_dirs[m], gens[m]) for m in modes], episodes, envs=envs, quiet=quiet)
+        clock("generate_modes_s", t0)
+        for m, meta in zip(modes, metas, strict=True):
+            timings[f"rejected_mode{m}"] = meta["rejected"]
 
     # 2. One estimator per mode; all share one compiled training loop (same shapes).
     trainer = supervised.Trainer(config)

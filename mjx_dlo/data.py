@@ -3,8 +3,10 @@
 A dataset directory holds `meta.json` and shards `shard-FFFFFFF.npz`, one per batch, named by
 the first episode id of the batch. Episode `i` of a dataset always has the stiffness drawn
 from `jax.random.fold_in(jax.random.key(seed), i)`, log-uniform in [E_MIN, E_MAX], so
-the episodes do not depend on the batch size, on how often the run was interrupted, or on
-which shard holds them.
+the episodes do not depend on how often the run was interrupted or on which shard holds them,
+nor, but for the solver's rounding, on the batch size (MJX's JAX implementation: 0.23 mm at
+most between an episode alone and in a batch, `tests/test_mjx.py`; MuJoCo Warp on the CPU: 0.11
+mm between batches of 2 and 6, the same batch giving the same episodes to the bit).
 
 Fault policy (record and skip): an episode whose trajectory goes non-finite, or whose
 grasped point moves more than `Generation.max_slip` relative to the TCP while it is held
@@ -200,6 +202,28 @@ def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int, scene: str = 
     return run
 
 
+Rollouts = Callable[[list[np.ndarray]], list[dict[str, np.ndarray]]]
+"""A batch of stiffnesses (B,) [Pa] per mode -> that mode's `Rollout` output, in order."""
+
+
+def simulator_rollouts(modes: list[probes.ModeSpec], impl: str, envs: int, scene: str = DEFAULT_SCENE) -> Rollouts:
+    """The scripted episodes of several modes in one simulated batch of len(modes) x `envs`
+    episodes, each under its own mode's plan (`Simulator.rollout`'s plan per episode); MJX
+    only (impl "jax" or "warp")."""
+    plans = [probes.plan(mode, scene=SCENES[scene]) for mode in modes]
+    each = {k: np.concatenate([np.broadcast_to(p[k], (envs, *np.shape(p[k]))) for p in plans]) for k in plans[0]}
+    sim = _mjx(impl, envs * len(modes), scene)
+
+    def run(stiffness: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        if [len(s) for s in stiffness] != [envs] * len(modes):
+            raise ValueError(f"expected {len(modes)} batches of {envs} stiffnesses")
+        out = sim.rollout(np.concatenate(stiffness), **each)
+        return [{k: np.asarray(out[k])[i * envs:(i + 1) * envs] for k in ("features", "state", "action", "nodes0")}
+                for i in range(len(modes))]
+
+    return run
+
+
 _SIMULATORS: dict = {}
 
 
@@ -341,6 +365,87 @@ def _difference(old, new) -> str:
     return walk(old, new, "") or "unknown"
 
 
+@dataclasses.dataclass
+class _Building:
+    """A dataset being generated: what its shards hold so far."""
+
+    out: str
+    gen: Generation
+    meta: dict
+    episodes: int
+    """Valid episodes it is to hold."""
+    next_id: int
+    valid_ids: list[np.ndarray]
+    rejected: list[tuple[int, str]]
+    seconds: float
+    """Wall time of its batches [s]."""
+
+    @property
+    def valid(self) -> int:
+        return sum(len(ids) for ids in self.valid_ids)
+
+    @property
+    def done(self) -> bool:
+        return self.valid >= self.episodes
+
+    def draw(self, envs: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next batch's episode ids and stiffnesses [Pa]."""
+        ids = np.arange(self.next_id, self.next_id + envs)
+        return ids, stiffness_of(self.gen.seed, ids)
+
+
+def _open(out: str, gen: Generation, episodes: int, overwrite: bool) -> _Building:
+    """`out` made ready for `gen` (`prepare`) and read back: where its generation continues.
+    Asking for fewer episodes than a finished dataset holds keeps the dataset whole."""
+    meta = prepare(out, gen, overwrite)
+    shards = [_read_shard(p) for p in _shard_files(out)]
+    return _Building(
+        out, gen, meta, max(episodes, int(meta.get("episodes", 0))),
+        next_id=max((int(s["first"]) + int(s["count"]) for s in shards), default=0),
+        valid_ids=[s["episode"] for s in shards],
+        rejected=[(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)],
+        seconds=sum(float(s["seconds"]) for s in shards))
+
+
+def _add(b: _Building, ids: np.ndarray, stiffness: np.ndarray, batch: dict[str, np.ndarray], seconds: float) -> None:
+    """Checks a simulated batch of `b`'s episodes and saves it as `b`'s next shard."""
+    reasons = faults(batch, b.gen.probe_mode, b.gen.max_slip)
+    keep = np.array([not r for r in reasons])
+    shard = {
+        "features": batch["features"][keep].astype(np.float32),
+        "state": batch["state"][keep].astype(np.float32),
+        "action": batch["action"][keep].astype(np.float32),
+        "nodes0": batch["nodes0"][keep].astype(np.float32),
+        "stiffness": stiffness[keep], "phi": phi_from_stiffness(stiffness[keep]), "episode": ids[keep],
+        "first": np.int64(b.next_id), "count": np.int64(len(ids)), "seconds": np.float64(seconds),
+        "rejected": ids[~keep], "rejected_stiffness": stiffness[~keep],
+        "reasons": np.array([r for r in reasons if r], dtype=str).reshape(-1),
+    }
+    _atomic_save(os.path.join(b.out, f"shard-{b.next_id:07d}.npz"), shard)
+    b.rejected += [(int(i), r) for i, r in zip(ids[~keep], shard["reasons"], strict=True)]
+    b.valid_ids.append(ids[keep])
+    b.seconds += seconds
+    b.next_id += len(ids)
+    if len(b.rejected) > MAX_REJECTED * b.next_id:
+        raise DataError(f"{len(b.rejected)} of {b.next_id} episodes rejected ({_by_reason(b.rejected)}): "
+                        "the simulation is not producing valid episodes; nothing more is generated")
+
+
+def _finish(b: _Building) -> dict:
+    """`b`'s meta.json, complete; returns it."""
+    # The dataset is the first `episodes` valid ids; rejections beyond its last id do not count.
+    last = int(np.sort(np.concatenate(b.valid_ids))[b.episodes - 1])
+    counted = [(i, r) for i, r in b.rejected if i <= last]
+    b.meta.update(
+        episodes=b.episodes, complete=True, simulation_seconds=b.seconds, episodes_per_s=(last + 1) / b.seconds,
+        attempted=last + 1, rejected=len(counted), rejected_by_reason=_by_reason(counted),
+        rejected_ids=[i for i, _ in counted], environment=environment(), generation=dataclasses.asdict(b.gen),
+        shapes=shapes(), finished=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    )
+    _atomic_json(os.path.join(b.out, "meta.json"), b.meta)
+    return b.meta
+
+
 def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrite: bool = False,
              quiet: bool = False, rollout: Rollout | None = None) -> dict:
     """Generates (or continues) the dataset `out` until it holds `episodes` valid episodes.
@@ -350,58 +455,58 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
     """
     if episodes < 1 or envs < 1:
         raise DataError("episodes and envs must be positive")
-    meta = prepare(out, gen, overwrite)
-    # Asking for fewer episodes than a finished dataset holds keeps the dataset whole.
-    episodes = max(episodes, int(meta.get("episodes", 0)))
-    shards = [_read_shard(p) for p in _shard_files(out)]
-    next_id = max((int(s["first"]) + int(s["count"]) for s in shards), default=0)
-    valid_ids = [s["episode"] for s in shards]
-    seconds = sum(float(s["seconds"]) for s in shards)
-    valid = sum(len(ids) for ids in valid_ids)
-    rejected = [(int(i), str(r)) for s in shards for i, r in zip(s["rejected"], s["reasons"], strict=True)]
-    bar = Progress(episodes, "episodes", f"mode {gen.mode} ", done=min(valid, episodes), quiet=quiet)
-    if valid < episodes and rollout is None:
+    b = _open(out, gen, episodes, overwrite)
+    bar = Progress(b.episodes, "episodes", f"mode {gen.mode} ", done=min(b.valid, b.episodes), quiet=quiet)
+    if not b.done and rollout is None:
         rollout = simulator_rollout(gen.probe_mode, gen.impl, envs, gen.scene)
-    while valid < episodes:
-        ids = np.arange(next_id, next_id + envs)
-        stiffness = stiffness_of(gen.seed, ids)
+    while not b.done:
+        ids, stiffness = b.draw(envs)
         t0 = time.perf_counter()
         batch = rollout(stiffness)
-        batch_seconds = time.perf_counter() - t0
-        reasons = faults(batch, gen.probe_mode, gen.max_slip)
-        keep = np.array([not r for r in reasons])
-        shard = {
-            "features": batch["features"][keep].astype(np.float32),
-            "state": batch["state"][keep].astype(np.float32),
-            "action": batch["action"][keep].astype(np.float32),
-            "nodes0": batch["nodes0"][keep].astype(np.float32),
-            "stiffness": stiffness[keep], "phi": phi_from_stiffness(stiffness[keep]), "episode": ids[keep],
-            "first": np.int64(next_id), "count": np.int64(envs), "seconds": np.float64(batch_seconds),
-            "rejected": ids[~keep], "rejected_stiffness": stiffness[~keep],
-            "reasons": np.array([r for r in reasons if r], dtype=str).reshape(-1),
-        }
-        _atomic_save(os.path.join(out, f"shard-{next_id:07d}.npz"), shard)
-        rejected += [(int(i), r) for i, r in zip(ids[~keep], shard["reasons"], strict=True)]
-        valid_ids.append(ids[keep])
-        seconds += float(shard["seconds"])
-        valid += int(keep.sum())
-        next_id += envs
-        if len(rejected) > MAX_REJECTED * next_id:
-            raise DataError(f"{len(rejected)} of {next_id} episodes rejected ({_by_reason(rejected)}): "
-                            "the simulation is not producing valid episodes; nothing more is generated")
-        bar.update(min(valid, episodes), f"({len(rejected)} rejected)")
+        _add(b, ids, stiffness, batch, time.perf_counter() - t0)
+        bar.update(min(b.valid, b.episodes), f"({len(b.rejected)} rejected)")
     bar.close()
-    # The dataset is the first `episodes` valid ids; rejections beyond its last id do not count.
-    last = int(np.sort(np.concatenate(valid_ids))[episodes - 1])
-    counted = [(i, r) for i, r in rejected if i <= last]
-    meta.update(
-        episodes=episodes, complete=True, simulation_seconds=seconds, episodes_per_s=(last + 1) / seconds, attempted=last + 1, rejected=len(counted),
-        rejected_by_reason=_by_reason(counted), rejected_ids=[i for i, _ in counted],
-        environment=environment(), generation=dataclasses.asdict(gen), shapes=shapes(),
-        finished=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    )
-    _atomic_json(os.path.join(out, "meta.json"), meta)
-    return meta
+    return _finish(b)
+
+
+def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: int = 256, overwrite: bool = False,
+                      quiet: bool = False, rollout: Rollouts | None = None) -> list[dict]:
+    """`generate` for several datasets (out, gen) at once: each batch runs `envs` episodes of
+    every one of them in one simulated batch of len(jobs) x envs, so a GPU simulates them at a
+    larger batch's rate. Every dataset holds the episodes `generate` gives it at a batch of
+    len(jobs) x envs (to the bit in MuJoCo Warp on the CPU, 2 episodes of each mode; the batch
+    size itself moves them by the solver's rounding, module docstring). Their generations must share
+    impl and scene (not "native", whose C engine runs episode by episode). A batch's wall time
+    is split evenly among the datasets still being generated; one already complete rides along
+    at the compiled batch size and keeps nothing. `rollout` replaces the simulator (tests).
+    Returns each dataset's final meta.json content, in order."""
+    if episodes < 1 or envs < 1:
+        raise DataError("episodes and envs must be positive")
+    gens = [gen for _, gen in jobs]
+    if not gens or len({(g.impl, g.scene) for g in gens}) != 1 or gens[0].impl == "native":
+        raise DataError("datasets generated together share one impl and scene, not native")
+    if len({os.path.abspath(out) for out, _ in jobs}) != len(jobs):
+        raise DataError("each dataset may appear once")
+    builds = [_open(out, gen, episodes, overwrite) for out, gen in jobs]
+    total = sum(b.episodes for b in builds)
+    labels = ",".join(str(g.mode) for g in gens)
+    bar = Progress(total, "episodes", f"modes {labels} ", done=sum(min(b.valid, b.episodes) for b in builds),
+                   quiet=quiet)
+    if not all(b.done for b in builds) and rollout is None:
+        rollout = simulator_rollouts([g.probe_mode for g in gens], gens[0].impl, envs, gens[0].scene)
+    while not all(b.done for b in builds):
+        drawn = [None if b.done else b.draw(envs) for b in builds]
+        running = [d for d in drawn if d is not None]
+        t0 = time.perf_counter()
+        batches = rollout([(d or running[0])[1] for d in drawn])
+        seconds = (time.perf_counter() - t0) / len(running)
+        for b, d, batch in zip(builds, drawn, batches, strict=True):
+            if d is not None:
+                _add(b, *d, batch, seconds)
+        bar.update(sum(min(b.valid, b.episodes) for b in builds),
+                   f"({sum(len(b.rejected) for b in builds)} rejected)")
+    bar.close()
+    return [_finish(b) for b in builds]
 
 
 def _by_reason(rejected: list[tuple[int, str]]) -> dict[str, int]:

@@ -44,10 +44,14 @@ class Preset:
     at the same moving MAE (README, thirty-fifth session), and on one H100 112.6-115.0 s per
     12,288-episode iteration (thirty-eighth), so the 1,440 episodes past the paper's cost ~13 s."""
     generation_envs: int
-    """Parallel scripted episodes per generation batch, unless `--generation-envs` says otherwise.
-    The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected ones in one
-    batch, where batches of 4,096 would simulate three (12,288: a short last batch runs at the
-    compiled size) at a smaller batch's lower rate. The episodes are the same either way."""
+    """Parallel scripted episodes of each mode per generation batch, unless `--generation-envs`
+    says otherwise; MJX simulates the three modes' batches as one of 3x as many episodes
+    (`data.generate_together`). The paper's 10,240 hold a mode's 10,000 episodes and 240 rejected
+    ones in one batch, where batches of 4,096 would simulate three (12,288: a short last batch runs
+    at the compiled size) at a smaller batch's lower rate. The episodes are the same either way.
+    Until the fortieth session each mode ran alone, at 10,240 episodes a batch: 50.5-51.8 s of
+    simulation per mode on one H100 (1,580-1,620 simulated s per wall s), where the bench's whole
+    episodes ran 1,845-1,987 at 32,768-65,536."""
 
 
 PRESETS = {"paper": Preset("paper", mode_episodes=10_000, active_episodes=60_000, envs=12_000, generation_envs=10_240)}

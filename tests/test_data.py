@@ -259,3 +259,108 @@ def test_an_implicit_2ms_episode_follows_the_explicit_one(tmp_path, native_episo
     assert ds.features.shape == (1, 81, 75) and np.isfinite(ds.features).all()
     gap = np.abs(ds.features[0] - explicit).max()
     assert 1e-6 < gap < 5e-3, gap
+
+
+def _together(modes, broken=None):
+    """A stand-in for `simulator_rollouts`: each mode's synthetic rollout on its own stiffnesses
+    (`broken`, {mode: faults}, as `synthetic_rollout`'s), counting its calls and batch sizes."""
+    runs = {m: synthetic_rollout(m, (broken or {}).get(m)) for m in modes}
+    calls = []
+
+    def run(stiffness):
+        calls.append([len(s) for s in stiffness])
+        return [runs[m](s) for m, s in zip(modes, stiffness, strict=True)]
+
+    run.calls = calls
+    return run
+
+
+def test_datasets_generated_together_are_the_ones_generated_alone(tmp_path, monkeypatch):
+    """Three modes in one batch give each mode the dataset `generate` gives it alone, faults
+    and all; a mode that needs another batch (here Mode 2, whose stiff episodes are rejected)
+    takes the others along at the batch size, and they keep nothing more. The batch's time is
+    split among the datasets it was for; a kill between batches loses nothing."""
+    modes = (1, 2, 3)
+    broken = {2: {lambda e: e > 3e5: "nan"}}
+    gens = [data.Generation(mode=m, seed=5, impl="jax") for m in modes]
+    for m, gen in zip(modes, gens):
+        data.generate(str(tmp_path / f"alone{m}"), gen, 20, envs=8, quiet=True,
+                      rollout=synthetic_rollout(m, broken.get(m)))
+    run = _together(modes, broken)
+    clock = {"t": 0.0}
+    monkeypatch.setattr(data.time, "perf_counter", lambda: clock["t"])
+
+    kill = {"at": 2}
+
+    def timed(stiffness):
+        if len(run.calls) == kill.get("at"):
+            kill.clear()
+            raise KeyboardInterrupt  # a kill before the third batch
+        clock["t"] += 6.0
+        return run(stiffness)
+
+    jobs = [(str(tmp_path / f"together{m}"), gen) for m, gen in zip(modes, gens)]
+    with pytest.raises(KeyboardInterrupt):
+        data.generate_together(jobs, 20, envs=8, quiet=True, rollout=timed)
+    metas = data.generate_together(jobs, 20, envs=8, quiet=True, rollout=timed)
+    assert all(sizes == [8, 8, 8] for sizes in run.calls)
+    for m, meta in zip(modes, metas):
+        alone = _arrays(tmp_path / f"alone{m}")
+        for k, v in _arrays(tmp_path / f"together{m}").items():
+            np.testing.assert_array_equal(v, alone[k], err_msg=f"mode {m}: {k}")
+        with open(tmp_path / f"alone{m}" / "meta.json") as f:
+            own = json.load(f)
+        assert (meta["attempted"], meta["rejected"], meta["rejected_ids"]) == (
+            own["attempted"], own["rejected"], own["rejected_ids"])
+        shards = sorted(f for f in os.listdir(tmp_path / f"together{m}") if f.startswith("shard-"))
+        assert len(shards) == own["attempted"] // 8 + (own["attempted"] % 8 > 0)
+    assert metas[1]["rejected"] > 0 and metas[0]["rejected"] == metas[2]["rejected"] == 0
+    assert len(run.calls) > 3  # Mode 2 ran on alone
+    # 6 s a batch: the first three split three ways, the rest are Mode 2's alone.
+    assert metas[0]["simulation_seconds"] == pytest.approx(3 * 2.0)
+    assert metas[1]["simulation_seconds"] == pytest.approx(3 * 2.0 + 6.0 * (len(run.calls) - 3))
+    again = data.generate_together(jobs, 20, envs=8, quiet=True, rollout=None)  # complete: no simulator
+    assert [a["episodes"] for a in again] == [20, 20, 20]
+
+
+def test_datasets_generated_together_share_one_mjx_simulator(tmp_path):
+    jax_gen, warp_gen = data.Generation(mode=1, impl="jax"), data.Generation(mode=2, impl="warp")
+    with pytest.raises(DataError, match="share one impl and scene"):
+        data.generate_together([(str(tmp_path / "a"), jax_gen), (str(tmp_path / "b"), warp_gen)], 4, envs=4)
+    native = data.Generation(mode=1, impl="native")
+    with pytest.raises(DataError, match="not native"):
+        data.generate_together([(str(tmp_path / "a"), native)], 4, envs=4)
+    with pytest.raises(DataError, match="appear once"):
+        data.generate_together([(str(tmp_path / "a"), jax_gen)] * 2, 4, envs=4)
+
+
+def test_the_modes_batch_is_each_modes_plan_in_order(monkeypatch):
+    """`simulator_rollouts` runs the modes' plans in one per-episode-plan rollout of
+    len(modes) x envs and hands each mode back its own rows: a stand-in simulator whose
+    features carry the stiffness and the plan shows which episode ran which plan."""
+    from mjx_dlo import probes
+
+    class Recorder:
+        def rollout(self, stiffness, actions, q0, tcp0, pinned):
+            self.batch = len(stiffness)
+            assert actions.ndim == 3 and q0.shape == (len(stiffness), 7)
+            features = np.broadcast_to((stiffness + actions.sum((1, 2)) + 10 * pinned)[:, None, None],
+                                       (len(stiffness), actions.shape[1], 75))
+            return {"features": features, "state": np.zeros((len(stiffness), actions.shape[1], 22)),
+                    "action": actions, "nodes0": np.broadcast_to(tcp0[:, None], (len(stiffness), 25, 3))}
+
+    sim = Recorder()
+    monkeypatch.setattr(data, "_mjx", lambda impl, envs, scene: sim)
+    modes = (3, 1, 2)
+    run = data.simulator_rollouts(list(modes), "jax", 4, DEFAULT_SCENE)
+    stiffness = [np.full(4, 1e4 * (i + 1)) for i in range(3)]
+    out = run(stiffness)
+    assert sim.batch == 12 and len(out) == 3
+    for m, s, got in zip(modes, stiffness, out):
+        plan = probes.plan(m)
+        want = s + plan["actions"].sum() + 10 * plan["pinned"]
+        np.testing.assert_allclose(got["features"][:, 0, 0], want, rtol=1e-6)
+        np.testing.assert_array_equal(got["action"], np.broadcast_to(plan["actions"], (4, *plan["actions"].shape)))
+        np.testing.assert_array_equal(got["nodes0"][:, 0], np.broadcast_to(plan["tcp0"], (4, 3)))
+    with pytest.raises(ValueError, match="3 batches of 4"):
+        run([np.ones(4)] * 2)

@@ -38,8 +38,8 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     # A call whose time is up after the mode comparison stops before the RL stage, and says so.
     first = run(1e-9)
     assert first["status"] == "paused" and not os.path.exists(os.path.join(out, "active"))
-    assert [s["stage"] for s in first["stages"]] == [
-        "generate_mode1", "generate_mode2", "generate_mode3", "train_mode1", "train_mode2", "train_mode3"]
+    # MJX runs the three modes' episodes in one batch: one generation stage.
+    assert [s["stage"] for s in first["stages"]] == ["generate_modes", "train_mode1", "train_mode2", "train_mode3"]
     assert set(first["modes"]) == {"1", "2", "3"} and first["modes"]["2"]["paper_mae"] == 0.0049
     # The next call reuses the finished stage and runs the rest.
     with pytest.MonkeyPatch.context() as mp:
@@ -49,7 +49,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     assert done["status"] == "finished" and done["active"]["episodes"] == ACTIVE_CONFIG.episodes
     assert done["modes"] == first["modes"]
     names = [s["stage"] for s in done["stages"]]
-    assert names[:6] == [s["stage"] for s in first["stages"]]
+    assert names[:4] == [s["stage"] for s in first["stages"]]
     assert {"active_behaviour_cloning", "active_estimator_pretraining", "active_joint_training",
             "active_eval"} <= set(names)
     assert done["total_seconds"] == pytest.approx(sum(s["seconds"] for s in done["stages"]), abs=0.1)
