@@ -24,9 +24,9 @@ stack frame, no spills: `benchmarks/kernel_resources.py`).
 
 Where the plan takes every solve, the solver's context holds `hfactor` at the size of that
 workspace only (`_create_solver_context`): MuJoCo Warp sizes it for its dense factor, nv_pad^2
-floats per world (100 kB here, 8.4 GB at 81,920 worlds), and each CUDA graph MJX captures around
-a step keeps the context it was captured with (on one H100 the bench at 81,920 worlds went from
-17.3 to 33.7 to 50.7 GB in steps of h and hfactor, 16.8 GB a context, and ran out of memory).
+floats per world (100 kB here, 8.4 GB at 81,920 worlds; on one H100 the bench at 81,920 worlds
+ran out of memory allocating it, nvidia-smi's samples having risen by 16.8 GB, h and hfactor, at
+the context before; with it small, the allocation of h failed there instead).
 
 It also replaces the kernel that fills H = M before J' D J is added
 (`solver._update_gradient_init_h_sparse`): for the planned model it writes the pattern's entries
