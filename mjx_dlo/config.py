@@ -280,8 +280,11 @@ thirty-eighth session's H100 run"). implicit_2ms_warp_fused_tol1e-4 is that scen
 solver tolerance of goal 1's bench, 1e-4 for 1e-6: in MuJoCo Warp (float32) it moves tracked nodes
 by 0.02 mm and its worst episode stays 0.91 mm from the C engine's 0.25 ms reference (0.89 at
 1e-6), with ~10 % fewer Newton iterations in a batch (README, "Implicit bending and the time
-step"); it is a scene for MuJoCo Warp only: the C engine's float64 solve stops much earlier at
-1e-4 and moves nodes by 4.1 mm."""
+step"); it is a scene for MuJoCo Warp only (WARP_ONLY_SCENES): the C engine's float64 solve
+stops much earlier at 1e-4 and moves nodes by 4.1 mm."""
+WARP_ONLY_SCENES = ("implicit_2ms_warp_fused_tol1e-4",)
+"""SCENES whose settings hold their accuracy in MuJoCo Warp alone: datasets refuse them for the
+C engine (impl "native"), whose float64 solve stops much earlier at tolerance 1e-4."""
 DEFAULT_SCENE = "explicit_1ms"
 """SCENES' name of SCENE."""
 

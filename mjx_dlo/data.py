@@ -35,8 +35,8 @@ import numpy as np
 
 from mjx_dlo import __version__, metrics, probes
 from mjx_dlo.config import (ACTION_DIM, CABLE, DEFAULT_SCENE, E_MAX, E_MIN, FEATURES_DIM, MODES, PANDA, PROBE, SCENE,
-                            SCENES, STATE_DIM, Scene, named_scene, phi_from_stiffness, scene_identity,
-                            stiffness_from_phi)
+                            SCENES, STATE_DIM, WARP_ONLY_SCENES, Scene, named_scene, phi_from_stiffness,
+                            scene_identity, stiffness_from_phi)
 from mjx_dlo.errors import DataError, InputError
 from mjx_dlo.progress import Progress
 
@@ -89,6 +89,9 @@ class Generation:
         if self.impl not in ("native", "jax", "warp"):
             raise DataError(f"impl must be resolved to native, jax or warp, not {self.impl!r}")
         named_scene(self.scene, DataError)
+        if self.impl == "native" and self.scene in WARP_ONLY_SCENES:
+            raise DataError(f"scene {self.scene} is for MuJoCo Warp only (at its solver tolerance the C engine's "
+                            "nodes move by 4.1 mm): use --impl warp")
 
     @property
     def probe_mode(self) -> probes.Mode:

@@ -184,6 +184,8 @@ def test_split_is_seeded_disjoint_and_80_10_10():
     (["--mode", "2", "--episodes", "0"], "positive int"),
     (["--mode", "2", "--episodes", "3", "--envs", "-1"], "positive int"),
     (["--mode", "2", "--episodes", "3", "--impl", "cuda"], "invalid choice"),
+    (["--mode", "2", "--episodes", "3", "--impl", "native", "--scene", "implicit_2ms_warp_fused_tol1e-4"],
+     "for MuJoCo Warp only"),
 ])
 def test_generate_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, problem):
     out = tmp_path / "ds"
