@@ -177,6 +177,8 @@ MAX_REJECTED = 0.5
 """Generation stops with an error once more than this fraction of the episodes so far was
 rejected: then the physics is broken, and resampling would run for ever."""
 
+ROLLOUT_ARRAYS = ("features", "state", "action", "nodes0")
+"""What a rollout returns per episode, each stored in float32."""
 Rollout = Callable[[np.ndarray], dict[str, np.ndarray]]
 """A batch of stiffnesses (B,) [Pa] -> features, state, action, nodes0 with leading axis B."""
 
@@ -191,7 +193,7 @@ def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int, scene: str = 
 
         def run(stiffness):
             eps = [sim.episode(float(e), **plan) for e in stiffness]
-            return {k: np.stack([np.asarray(ep[k]) for ep in eps]) for k in ("features", "state", "action", "nodes0")}
+            return {k: np.stack([np.asarray(ep[k]) for ep in eps]) for k in ROLLOUT_ARRAYS}
 
         return run
     sim = _mjx(impl, envs, scene)
@@ -200,7 +202,7 @@ def simulator_rollout(mode: probes.ModeSpec, impl: str, envs: int, scene: str = 
         pad = envs - len(stiffness)  # a short last batch reuses the compiled batch size
         padded = np.concatenate([stiffness, np.full(pad, stiffness[-1])]) if pad > 0 else stiffness
         out = sim.rollout(padded, **plan)
-        return {k: np.asarray(out[k])[: len(stiffness)] for k in ("features", "state", "action", "nodes0")}
+        return {k: np.asarray(out[k])[: len(stiffness)] for k in ROLLOUT_ARRAYS}
 
     return run
 
@@ -221,7 +223,7 @@ def simulator_rollouts(modes: list[probes.ModeSpec], impl: str, envs: int, scene
         if [len(s) for s in stiffness] != [envs] * len(modes):
             raise ValueError(f"expected {len(modes)} batches of {envs} stiffnesses")
         out = sim.rollout(np.concatenate(stiffness), **each)
-        return [{k: np.asarray(out[k])[i * envs:(i + 1) * envs] for k in ("features", "state", "action", "nodes0")}
+        return [{k: np.asarray(out[k])[i * envs:(i + 1) * envs] for k in ROLLOUT_ARRAYS}
                 for i in range(len(modes))]
 
     return run
@@ -415,10 +417,7 @@ def _add(b: _Building, ids: np.ndarray, stiffness: np.ndarray, batch: dict[str, 
     reasons = faults(batch, b.gen.probe_mode, b.gen.max_slip)
     keep = np.array([not r for r in reasons])
     shard = {
-        "features": batch["features"][keep].astype(np.float32),
-        "state": batch["state"][keep].astype(np.float32),
-        "action": batch["action"][keep].astype(np.float32),
-        "nodes0": batch["nodes0"][keep].astype(np.float32),
+        **{k: batch[k][keep].astype(np.float32) for k in ROLLOUT_ARRAYS},
         "stiffness": stiffness[keep], "phi": phi_from_stiffness(stiffness[keep]), "episode": ids[keep],
         "first": np.int64(b.next_id), "count": np.int64(len(ids)), "seconds": np.float64(seconds),
         "rejected": ids[~keep], "rejected_stiffness": stiffness[~keep],
@@ -462,14 +461,7 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
     bar = Progress(b.episodes, "episodes", f"mode {gen.mode} ", done=min(b.valid, b.episodes), quiet=quiet)
     if not b.done and rollout is None:
         rollout = simulator_rollout(gen.probe_mode, gen.impl, envs, gen.scene)
-    while not b.done:
-        ids, stiffness = b.draw(envs)
-        t0 = time.perf_counter()
-        batch = rollout(stiffness)
-        _add(b, ids, stiffness, batch, time.perf_counter() - t0)
-        bar.update(min(b.valid, b.episodes), f"({len(b.rejected)} rejected)")
-    bar.close()
-    return _finish(b)
+    return _run([b], envs, lambda stiffness: [rollout(stiffness[0])], bar)[0]
 
 
 def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: int = 256, overwrite: bool = False,
@@ -497,6 +489,13 @@ def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: i
                    quiet=quiet)
     if not all(b.done for b in builds) and rollout is None:
         rollout = simulator_rollouts([g.probe_mode for g in gens], gens[0].impl, envs, gens[0].scene)
+    return _run(builds, envs, rollout, bar)
+
+
+def _run(builds: list[_Building], envs: int, rollout: Rollouts, bar: Progress) -> list[dict]:
+    """Simulates batches of `envs` episodes per dataset until every one of `builds` is complete,
+    then completes their meta.json (returned, in order). A complete dataset rides along on the
+    first running one's stiffnesses and keeps nothing; a batch's time is split among the rest."""
     while not all(b.done for b in builds):
         drawn = [None if b.done else b.draw(envs) for b in builds]
         running = [d for d in drawn if d is not None]
