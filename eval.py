@@ -26,7 +26,7 @@ import os
 import sys
 
 from mjx_dlo.cli import UsageError, _Parser, _positive
-from mjx_dlo.errors import InputError, RunError, report
+from mjx_dlo.errors import InputError, report
 
 
 def parser() -> argparse.ArgumentParser:
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or os.path.join(args.run, "eval.json")
         if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
             raise UsageError(f"output directory of {out} does not exist")
-    except (UsageError, InputError, RunError, RuntimeError) as e:  # report() re-raises other RuntimeErrors
+    except (UsageError, InputError, RuntimeError) as e:  # report() re-raises other RuntimeErrors
         return report(e)
     for name, r in results.items():
         label = f"{name}: " if name else ""

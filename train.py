@@ -26,7 +26,7 @@ import sys
 
 from mjx_dlo.cli import SCENE_HELP, UsageError, _list, _Parser, _positive, mode_or_designed
 from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
-from mjx_dlo.errors import InputError, RunError, report
+from mjx_dlo.errors import InputError, report
 from mjx_dlo.preset import PRESETS
 
 
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
             result = compare_modes(args.out, args.episodes, _supervised_config(args), impl=args.impl, envs=args.envs or 256,
                                    data_root=args.data_root, data_seed=args.data_seed, sizes=args.sizes,
                                    quiet=args.quiet, overwrite=args.overwrite, modes=args.modes, scene=args.scene)
-    except (UsageError, InputError, RunError, RuntimeError) as e:  # report() re-raises other RuntimeErrors
+    except (UsageError, InputError, RuntimeError) as e:  # report() re-raises other RuntimeErrors
         return report(e)
     print(json.dumps(result))
     return 0

@@ -78,8 +78,8 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     started = time.time()
     os.makedirs(out, exist_ok=True)
     modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
-    modes = compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
-                                  envs=preset.generation_envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
+    compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
+                          envs=preset.generation_envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return write_stages(out, preset, modes_run, active_run, "paused", active_config.scene)

@@ -35,6 +35,7 @@ from brax.training.agents.ppo import losses as ppo_losses
 from models.policy import make_ppo_networks
 from mjx_dlo import active, ppo, replay
 from mjx_dlo.errors import InputError
+from mjx_dlo.progress import Progress
 from surrogate import SurrogateProbe
 
 NAN_ABOVE = 0.85  # episodes with phi above this fail (NaN observations): ~15% of them
@@ -249,7 +250,28 @@ def test_training_is_data_parallel_over_two_devices():
 
 
 # -- resume --------------------------------------------------------------------------------------
-def test_resume_gives_the_uninterrupted_run(trained, tmp_path):
+class _Clock:
+    """`active`'s clock for a deterministic time limit: it stands still but for 100 s at each
+    phase-3 iteration's progress update, so a run given 50 s pauses after one iteration."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def time(self) -> float:
+        return self.now
+
+    def progress(self, *args, **kwargs) -> Progress:
+        bar = Progress(*args, **kwargs)
+        update = bar.update
+
+        def advance(*a, **k):
+            self.now += 100.0
+            return update(*a, **k)
+        bar.update = advance
+        return bar
+
+
+def test_resume_gives_the_uninterrupted_run(trained, tmp_path, monkeypatch):
     run = str(tmp_path / "run")
     first = active.train(run, dataclasses.replace(CONFIG, episodes=16), env=_env(), quiet=True)
     assert active._Checkpoints(run).latest() == 2 and first["status"] == "finished"
@@ -263,6 +285,16 @@ def test_resume_gives_the_uninterrupted_run(trained, tmp_path):
         active.train(run, CONFIG, env=_env(), quiet=True)
     with pytest.raises(InputError, match="seed"):
         active.train(run, dataclasses.replace(CONFIG, seed=1), env=_env(), resume=True, quiet=True)
+    # Out of time after iteration 3, which no checkpoint interval saves (every 2nd): the pause does.
+    with monkeypatch.context() as m:
+        clock = _Clock()
+        m.setattr(active, "time", SimpleNamespace(time=clock.time))
+        m.setattr(active, "Progress", clock.progress)
+        paused = active.train(run, CONFIG, env=_env(), resume=True, quiet=True, time_limit=50.0)
+    assert paused["status"] == "paused" and "eval" not in paused
+    assert active._Checkpoints(run).latest() == 3 and [int(r["iteration"]) for r in _history(run)] == [1, 2, 3]
+    with open(os.path.join(run, "eval.json")) as f:
+        assert json.load(f)["checkpoint_iteration"] == 2  # the 16-episode run's: a pause does not evaluate
     summary = active.train(run, CONFIG, env=_env(), resume=True, quiet=True)
 
     history = _history(run)
