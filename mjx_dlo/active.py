@@ -693,6 +693,10 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         ckpt.save(0, learner, extra)
 
     start_iteration = int(learner.iteration)
+    if start_iteration < config.iterations:  # an earlier, shorter run's evaluation no longer scores this one
+        for name in ("eval.json", "eval_episodes.npz"):
+            if os.path.exists(os.path.join(out, name)):
+                os.remove(os.path.join(out, name))
     rows = _history_rows(history_path, start_iteration)
     _write_history(history_path, rows)
     from tensorboardX import SummaryWriter

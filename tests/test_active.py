@@ -293,8 +293,8 @@ def test_resume_gives_the_uninterrupted_run(trained, tmp_path, monkeypatch):
         paused = active.train(run, CONFIG, env=_env(), resume=True, quiet=True, time_limit=50.0)
     assert paused["status"] == "paused" and "eval" not in paused
     assert active._Checkpoints(run).latest() == 3 and [int(r["iteration"]) for r in _history(run)] == [1, 2, 3]
-    with open(os.path.join(run, "eval.json")) as f:
-        assert json.load(f)["checkpoint_iteration"] == 2  # the 16-episode run's: a pause does not evaluate
+    # The 16-episode run's evaluation scores it no more, and a pause does not evaluate.
+    assert not any(os.path.exists(os.path.join(run, f)) for f in ("eval.json", "eval_episodes.npz"))
     summary = active.train(run, CONFIG, env=_env(), resume=True, quiet=True)
 
     history = _history(run)
