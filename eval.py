@@ -136,8 +136,7 @@ def _evaluate_active(args) -> int:
         print(f"{name} policy, {r['n']} episodes ({r['faults']} failed): MAE {r['eval_mae']:.5f}  "
               f"RMSE {r['eval_rmse']:.5f}  (paper: MAE {active.PAPER['mae']}, RMSE {active.PAPER['rmse']})")
     if args.video:
-        episodes = os.path.splitext(out)[0] + "_episodes.npz"
-        for path in active.render_videos(episodes, args.video, os.path.join(args.run, "videos")):
+        for path in active.render_videos(active.episodes_path(out), args.video, os.path.join(args.run, "videos")):
             print(path)
     return 0
 

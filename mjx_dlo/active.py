@@ -25,6 +25,7 @@ group is up to envs / 32 updates old (PPO's importance ratio and clipping accoun
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import functools
@@ -694,9 +695,10 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
 
     start_iteration = int(learner.iteration)
     if start_iteration < config.iterations:  # an earlier, shorter run's evaluation no longer scores this one
-        for name in ("eval.json", "eval_episodes.npz"):
-            if os.path.exists(os.path.join(out, name)):
-                os.remove(os.path.join(out, name))
+        evaluation = os.path.join(out, "eval.json")
+        for path in (evaluation, episodes_path(evaluation)):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
     rows = _history_rows(history_path, start_iteration)
     _write_history(history_path, rows)
     from tensorboardX import SummaryWriter
@@ -848,6 +850,11 @@ def evaluate(run: str, episodes: int = 100, seed: int = 12345, impl: str = "auto
     return _evaluate(trainer, learner, episodes, seed, out or os.path.join(run, "eval.json"))
 
 
+def episodes_path(evaluation: str) -> str:
+    """Where the evaluation written to `evaluation` keeps its per-episode arrays."""
+    return os.path.splitext(evaluation)[0] + "_episodes.npz"
+
+
 def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path: str) -> dict:
     """`episodes` fresh episodes per policy of EVAL_POLICIES, all in one rollout: a batch of a
     few hundred envs takes about the time of the episode's sequential physics steps whatever
@@ -868,7 +875,7 @@ def _evaluate(trainer: Trainer, learner: Learner, episodes: int, seed: int, path
                      "gate_mean": float(np.mean(_gates(ep, trainer.config)[ok]))}
         per_episode[name] = {"phi": ep["phi"], "phi_pred": pred, "valid": ok, "action": ep["action"]}
     _write_json(path, out)
-    np.savez(os.path.splitext(path)[0] + "_episodes.npz",
+    np.savez(episodes_path(path),
              **{f"{n}_{k}": v for n, d in per_episode.items() for k, v in d.items()})
     return out
 
