@@ -59,7 +59,9 @@ def run(envs: int, repeats: int, device: str) -> dict:
     split = wn.plan(wn.hessian_pattern(mjm))
     m = mjw.put_model(mjm)
     d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=envs, naconmax=envs, njmax=1)
-    ctx = solver._create_solver_context(m, d)
+    # MuJoCo Warp's own context, even if installed: the dense factorization below writes its
+    # nv_pad^2 factor into hfactor, which the structured one's context sizes for its workspace.
+    ctx = (wn._ORIGINAL_CONTEXT or solver._create_solver_context)(m, d)
     ctx.done.zero_()
     rng = np.random.default_rng(0)
     h = hessians(split, m.nv_pad, envs, rng)

@@ -44,7 +44,18 @@ def test_hessians_are_positive_definite_in_the_pattern():
 
 def test_cpu_run_times_all_four_and_agrees_with_the_dense_solve(tmp_path):
     pytest.importorskip("warp")
-    assert _module().main([str(tmp_path / "out"), "--device", "cpu", "--envs", "3", "--repeats", "2"]) == 0
+    from mjx_dlo import _warp_newton as wn
+    from mjx_dlo.scene import build_model
+
+    # With the structured factorization installed, as a warp Simulator built earlier in the same
+    # process leaves it (its solver context is too small for the dense factor: heap corruption).
+    installed_here = wn._ORIGINAL is None
+    wn.install(build_model())
+    try:
+        assert _module().main([str(tmp_path / "out"), "--device", "cpu", "--envs", "3", "--repeats", "2"]) == 0
+    finally:
+        if installed_here:
+            wn.uninstall()
     r = json.loads((tmp_path / "out" / "newton_kernels.json").read_text())
     assert r["envs"] == 3 and r["split"] == {"nv": 156, "band_dofs": 147, "bandwidth": 5}
     assert len(r["ms_median"]) == 4 and all(v > 0 for v in r["ms_median"].values())
