@@ -72,10 +72,12 @@ def parser() -> argparse.ArgumentParser:
                    help="preset: parallel scripted episodes of each mode per generation batch (default the preset's own)")
     p.add_argument("--impl", choices=("auto", "jax", "warp", "native"), default="auto", help="physics for generation")
     p.add_argument("--scene", choices=tuple(SCENES), default=DEFAULT_SCENE, help=SCENE_HELP)
-    p.add_argument("--epochs", type=_positive(int), default=400, help="most epochs (paper: 400)")
-    p.add_argument("--patience", type=_positive(int), default=40, help="early-stopping patience (paper: 40)")
-    p.add_argument("--batch-size", type=_positive(int), default=64)
-    p.add_argument("--lr", type=_positive(float), default=1e-3, help="Adam step size at the start")
+    # The supervised options default to TrainConfig's own values (one place for each).
+    p.add_argument("--epochs", type=_positive(int), help="most epochs (default TrainConfig.epochs; paper: 400)")
+    p.add_argument("--patience", type=_positive(int),
+                   help="early-stopping patience (default TrainConfig.patience; paper: 40)")
+    p.add_argument("--batch-size", type=_positive(int), help="minibatch size (default TrainConfig.batch_size)")
+    p.add_argument("--lr", type=_positive(float), help="Adam step size at the start (default TrainConfig.lr)")
     p.add_argument("--lr-drop", type=_drop,
                    help="multiply the step by this after every --lr-patience epochs without a lower "
                         "validation loss (1: a constant step; default TrainConfig.lr_drop)")
@@ -113,8 +115,7 @@ def _given(args, *names: str) -> dict:
 def _supervised_config(args):
     from mjx_dlo.supervised import TrainConfig
 
-    return TrainConfig(epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
-                       seed=args.seed, **_given(args, "lr_drop", "lr_patience"))
+    return TrainConfig(seed=args.seed, **_given(args, "epochs", "patience", "batch_size", "lr", "lr_drop", "lr_patience"))
 
 
 def _active_config(args, episodes: int):

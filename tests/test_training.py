@@ -128,11 +128,13 @@ def test_the_step_drops_after_epochs_without_a_lower_validation_loss():
             drops += 1
     assert drops >= 2
     assert float(fit.opt_state.hyperparams["learning_rate"]) == pytest.approx(1e-2 * 0.5**drops, rel=1e-6)
-    # train.py passes --lr-drop / --lr-patience through; unset, TrainConfig's own defaults hold
+    # train.py passes the supervised options through; unset, TrainConfig's own defaults hold
     given = train_cli._supervised_config(train_cli.parser().parse_args(["--lr-drop", "1", "--lr-patience", "3"]))
     assert (given.lr_drop, given.lr_patience) == (1.0, 3)
-    unset = train_cli._supervised_config(train_cli.parser().parse_args([]))
-    assert (unset.lr_drop, unset.lr_patience) == (supervised.TrainConfig.lr_drop, supervised.TrainConfig.lr_patience)
+    assert train_cli._supervised_config(train_cli.parser().parse_args([])) == supervised.TrainConfig()
+    given = train_cli._supervised_config(train_cli.parser().parse_args(
+        ["--epochs", "7", "--patience", "5", "--batch-size", "16", "--lr", "0.01", "--seed", "3"]))
+    assert given == supervised.TrainConfig(epochs=7, patience=5, batch_size=16, lr=0.01, seed=3)
 
 
 def test_eval_reproduces_the_test_metrics(trained, capsys, synthetic_data):
