@@ -143,7 +143,9 @@ def _markdown(r: dict) -> str:
         lines.append(f"| active eval MAE (deterministic policy) | {det['eval_mae']:.4f} | {PAPER_ACTIVE['eval_mae']} |")
         lines.append(f"| active eval RMSE (deterministic policy) | {det['eval_rmse']:.4f} | "
                      f"{PAPER_ACTIVE['eval_rmse']} |")
-    lines.append(f"| active training episodes | {r['active']['episodes']} | {PAPER_ACTIVE['episodes']} |")
+    trained = r["active"]["episodes"]
+    lines.append(f"| active training episodes | {'not started' if trained is None else trained} | "
+                 f"{PAPER_ACTIVE['episodes']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -38,6 +38,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     # A call whose time is up after the mode comparison stops before the RL stage, and says so.
     first = run(1e-9)
     assert first["status"] == "paused" and not os.path.exists(os.path.join(out, "active"))
+    assert "| active training episodes | not started |" in open(os.path.join(out, "stages.md")).read()
     # MJX runs the three modes' episodes in one batch: one generation stage.
     assert [s["stage"] for s in first["stages"]] == ["generate_modes", "train_mode1", "train_mode2", "train_mode3"]
     assert set(first["modes"]) == {"1", "2", "3"} and first["modes"]["2"]["paper_mae"] == 0.0049
