@@ -17,6 +17,7 @@ import pytest
 
 import eval as eval_cli
 import train as train_cli
+from conftest import benchmark_script
 from models.cnn import StiffnessCNN
 from mjx_dlo import data, supervised
 from mjx_dlo.errors import RunError
@@ -222,3 +223,18 @@ def test_compare_modes_with_learning_curves(tmp_path, synthetic_data):
     with pytest.raises(data.DataError if hasattr(data, "DataError") else Exception, match="--sizes"):
         compare_modes(str(tmp_path / "cmp2"), 60, config, impl="jax", data_root=root, sizes=(1000,), quiet=True,
                       modes=(1,))
+
+
+def test_the_lr_drop_benchmark_writes_one_line_per_fit(tmp_path, synthetic_data, capsys):
+    """benchmarks/cnn_lr_drop.py (the trial behind TrainConfig.lr_drop) on the synthetic sets:
+    one JSON line per (seed, drop) fit, each that fit's own run's test metrics."""
+    out = str(tmp_path / "fits.jsonl")
+    root = os.path.dirname(synthetic_data[2])
+    benchmark_script("cnn_lr_drop").main([root, out, "--modes", "2", "--seeds", "0", "--drops", "1,0.5",
+                                          "--epochs", "3", "--patience", "3", "--batch-size", "8",
+                                          "--lr-patience", "1"])
+    with open(out) as f:
+        rows = [json.loads(line) for line in f]
+    assert [(r["mode"], r["seed"], r["lr_drop"], r["lr_patience"]) for r in rows] == [(2, 0, 1.0, 1), (2, 0, 0.5, 1)]
+    assert all(0 < r["test_mae"] <= r["test_rmse"] < 1 and 1 <= r["epochs_run"] <= 3 for r in rows)
+    assert [json.loads(line) for line in capsys.readouterr().out.splitlines()] == rows
