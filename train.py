@@ -115,7 +115,8 @@ def _given(args, *names: str) -> dict:
 def _supervised_config(args):
     from mjx_dlo.supervised import TrainConfig
 
-    return TrainConfig(seed=args.seed, **_given(args, "epochs", "patience", "batch_size", "lr", "lr_drop", "lr_patience"))
+    return TrainConfig(seed=args.seed,
+                       **_given(args, "epochs", "patience", "batch_size", "lr", "lr_drop", "lr_patience"))
 
 
 def _active_config(args, episodes: int):

@@ -29,10 +29,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--modes", default="1")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--drops", default="1,0.5")
-    for name in ("epochs", "patience", "batch_size", "lr_patience"):  # unset: TrainConfig's own
+    options = ("epochs", "patience", "batch_size", "lr_patience")  # unset: TrainConfig's own
+    for name in options:
         p.add_argument("--" + name.replace("_", "-"), dest=name, type=int)
     args = p.parse_args(argv)
-    given = {k: v for k in ("epochs", "patience", "batch_size", "lr_patience") if (v := getattr(args, k)) is not None}
+    given = {k: v for k in options if (v := getattr(args, k)) is not None}
     with tempfile.TemporaryDirectory() as runs:
         for mode in args.modes.split(","):
             data_dir = os.path.join(args.data_root, f"mode{mode}")

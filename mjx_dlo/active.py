@@ -658,7 +658,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     os.makedirs(out, exist_ok=True)
     _write_json(run_json, spec)
     ckpt = _Checkpoints(out)
-    history_path = os.path.join(out, "history.csv")
+    history_path, evaluation_path = os.path.join(out, "history.csv"), os.path.join(out, "eval.json")
     log = (lambda *a: None) if quiet else (lambda msg: print(msg, flush=True))
 
     ahead = None  # phase 3's step, compiling on a host thread
@@ -695,8 +695,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
 
     start_iteration = int(learner.iteration)
     if start_iteration < config.iterations:  # an earlier, shorter run's evaluation no longer scores this one
-        evaluation = os.path.join(out, "eval.json")
-        for path in (evaluation, episodes_path(evaluation)):
+        for path in (evaluation_path, episodes_path(evaluation_path)):
             with contextlib.suppress(FileNotFoundError):
                 os.remove(path)
     rows = _history_rows(history_path, start_iteration)
@@ -750,7 +749,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     summary = summarise(out, config, env, extra, status)
     if status == "finished" and eval_episodes:
         t0 = time.time()
-        summary["eval"] = _evaluate(side(), learner, eval_episodes, eval_seed, os.path.join(out, "eval.json"))
+        summary["eval"] = _evaluate(side(), learner, eval_episodes, eval_seed, evaluation_path)
         summary["eval"]["seconds"] = time.time() - t0
         _write_json(os.path.join(out, "metrics.json"), summary)
         for name in ("deterministic", "sampled"):
