@@ -5,14 +5,12 @@
 #          (benchmarks/profile_step.py --stages parts) per VARIANTS (default "plain flat graphs":
 #          as is, ActiveConfig.flat_optimiser, XLA's while loops and conditionals in CUDA graphs),
 #          each in its own process, with its own Warp kernel cache (the preset's stays bare);
-#   paper  the preset, resumed (skipped once finished); GRAPHS=1 runs it with the graphs' XLA_FLAGS,
-#          and falls back to none if that fails before the first stage is done;
+#   paper  the preset, resumed (skipped once finished);
 #   whole  the whole preset as ONE process that outlives the call (setsid: the device README says
 #          such a process "runs on until the machine goes back"): the first call starts it, every
 #          call waits for it until LIMIT is near, and the call that sees it end prints its wall time
 #          (process start to exit, imports and all). DUMMY=S runs `sleep S` instead (a test of the
-#          mechanism);
-#   big    the whole-episode bench of goal 1 at ENVS envs (default 81,920).
+#          mechanism). Goal 1's bench is the forty-second session's helper's `big` stage.
 # Every command is bounded by what is left of LIMIT seconds; a stage that cannot fit is skipped.
 S=$(date +%s); LIM=${2:-570}
 bash .wheels/install.sh > $OUT/install_$S.log 2>&1; echo install_rc=$? t=$(( $(date +%s) - S ))
@@ -22,11 +20,6 @@ GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,
 SCENE=${SCENE:-implicit_2ms_warp_fused_tol1e-4}
 filt() { grep -v -e "iterations limit" -e warn_overflow -e "^Module"; }
 left() { echo $((LIM - ($(date +%s) - S))); }
-preset() {  # $1: seconds; $2: XLA_FLAGS ("" for none)
-  env ${2:+XLA_FLAGS=$2} JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache timeout $(($1 - 5)) python3 train.py --preset paper \
-    --out /tmp/paper --impl warp --scene $SCENE --time-limit $(($1 - 30)) --quiet 2>&1 | filt >> $OUT/paper_$S.log
-  return ${PIPESTATUS[0]}
-}
 for stage in ${1//,/ }; do
   L=$(left); echo "== $stage: ${L}s left"
   case $stage in
@@ -45,28 +38,12 @@ for stage in ${1//,/ }; do
     paper)
       grep -q finished /tmp/paper/stages.md 2>/dev/null && { echo "paper: already finished"; continue; }
       [ $L -gt 90 ] || continue
-      if [ -n "${GRAPHS:-}" ]; then
-        preset $L "$GRAPH_FLAGS"; rc=$?
-        if [ $rc != 0 ] && ! grep -q "train_mode3" /tmp/paper/stages.md 2>/dev/null; then
-          echo "paper with graphs rc=$rc t=$(( $(date +%s) - S )): falling back to none"
-          grep -i -m5 -e error -e Traceback $OUT/paper_$S.log | cut -c1-400
-          L=$(left); [ $L -gt 90 ] && preset $L ""; rc=$?
-        fi
-      else
-        preset $L ""; rc=$?
-      fi
+      JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache timeout $((L - 5)) python3 train.py --preset paper --out /tmp/paper \
+        --impl warp --scene $SCENE --time-limit $((L - 30)) --quiet 2>&1 | filt > $OUT/paper_$S.log
+      rc=${PIPESTATUS[0]}
       echo "paper rc=$rc t=$(( $(date +%s) - S ))"; tail -25 $OUT/paper_$S.log | cut -c1-300
       cat /tmp/paper/stages.md 2>/dev/null
       (cd /tmp/paper && find . -type f -size -2M | tar czf $OUT/paper.tgz -T -) ;;
-    big)
-      [ $L -gt 300 ] || { echo "big: too little time"; continue; }
-      (while sleep 1; do nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits; done > $OUT/smi_big.txt) &
-      SMI=$!
-      XLA_PYTHON_CLIENT_PREALLOCATE=false timeout $((L - 5)) python3 -m mjx_dlo bench --impl warp --scene implicit_2ms \
-        --bending-solver warp_fused --tolerance 1e-4 --envs ${ENVS:-81920} --graph-mode warp \
-        --out $OUT/big.jsonl 2>&1 | filt > $OUT/big_$S.log
-      echo "big rc=${PIPESTATUS[0]} t=$(( $(date +%s) - S ))"; kill $SMI; tail -3 $OUT/big_$S.log | cut -c1-1500
-      echo "smi peak MiB: $(sort -n $OUT/smi_big.txt | tail -1)" ;;
     whole)
       if [ ! -f /tmp/whole.start ]; then
         cmd="python3 train.py --preset paper --out /tmp/whole --impl warp --scene $SCENE --quiet"
