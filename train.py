@@ -22,8 +22,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
+import os
 import sys
 
+import mjx_dlo
 from mjx_dlo.cli import SCENE_HELP, UsageError, _list, _Parser, _positive, mode_or_designed
 from mjx_dlo.config import DEFAULT_SCENE, MODES, SCENES
 from mjx_dlo.errors import InputError, report
@@ -101,7 +104,7 @@ def parser() -> argparse.ArgumentParser:
                         "not on a host thread while they run")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "
-                        "many seconds")
+                        "many seconds (the preset's, from the process start)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run of another config")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -154,7 +157,8 @@ def _preset(args) -> dict:
     args.envs = preset.envs
     return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
                      _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
-                     quiet=args.quiet, data_root=args.data_root, compile_ahead=args.compile_ahead)
+                     quiet=args.quiet, data_root=args.data_root, compile_ahead=args.compile_ahead,
+                     started=mjx_dlo.STARTED)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,5 +194,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def exit_now(code: int) -> None:
+    """Ends the process without Python's teardown. A process that held the GPU spent ~8 s between
+    its last write and its exit (the paper preset, one H100, forty-fourth session: JAX's, Warp's
+    and CUDA's teardown); by now every file is closed and every checkpoint written (a run waits for
+    its last), so there is nothing left to tear down for."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -557,6 +557,15 @@ def _spec_of(config: ActiveConfig, env, devices: int) -> dict:
 
 
 class _Checkpoints:
+    """A run's orbax checkpoints, the last two kept.
+
+    `save` returns once orbax has the learner off the device (it copies before returning, so the
+    next step may take over the donated buffers) and writes it in the background, beside the next
+    iteration: on one H100 each write took 2.3-3.1 s (orbax's "Waiting for previous save"
+    warnings, forty-fourth session), time outside every stage while each save waited for its own.
+    A kill during a write leaves the checkpoint before it (orbax commits by renaming), so a run
+    loses at most the iterations since that one; `wait` before reading what was saved or leaving."""
+
     def __init__(self, run: str):
         import orbax.checkpoint as ocp
 
@@ -569,12 +578,17 @@ class _Checkpoints:
 
     def save(self, step: int, learner: Learner, extra: dict) -> None:
         ocp = self._ocp
+        # orbax writes the JSON in the background too: a copy, since the run goes on changing `extra`.
         self.manager.save(step, args=ocp.args.Composite(learner=ocp.args.StandardSave(learner),
-                                                        extra=ocp.args.JsonSave(extra)))
+                                                        extra=ocp.args.JsonSave(json.loads(json.dumps(extra)))))
+
+    def wait(self) -> None:
+        """Until the last save is on disk."""
         self.manager.wait_until_finished()
 
     def restore(self, abstract: Learner, step: int | None = None) -> tuple[Learner, dict]:
         ocp = self._ocp
+        self.wait()
         step = self.latest() if step is None else step
         out = self.manager.restore(step, args=ocp.args.Composite(learner=ocp.args.StandardRestore(abstract),
                                                                  extra=ocp.args.JsonRestore()))
@@ -658,106 +672,115 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     os.makedirs(out, exist_ok=True)
     _write_json(run_json, spec)
     ckpt = _Checkpoints(out)
-    history_path, evaluation_path = os.path.join(out, "history.csv"), os.path.join(out, "eval.json")
-    log = (lambda *a: None) if quiet else (lambda msg: print(msg, flush=True))
+    try:  # the last save reaches the disk before the run returns or raises
+        history_path, evaluation_path = os.path.join(out, "history.csv"), os.path.join(out, "eval.json")
+        log = (lambda *a: None) if quiet else (lambda msg: print(msg, flush=True))
 
-    ahead = None  # phase 3's step, compiling on a host thread
-    if ckpt.latest() is not None:
-        learner, extra = ckpt.restore(trainer.abstract())
-        log(f"resumed at iteration {int(learner.iteration)} ({int(learner.episodes)} phase-3 episodes)")
-    else:
-        learner = trainer.place(trainer.init(jax.random.key(config.seed)))
-        extra = {"seconds": {}, "faults": 0}
-        if compile_ahead:  # traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work
+        ahead = None  # phase 3's step, compiling on a host thread
+        resumed = ckpt.latest() is not None
+        if resumed:
+            learner, extra = ckpt.restore(trainer.abstract())
+            log(f"resumed at iteration {int(learner.iteration)} ({int(learner.episodes)} phase-3 episodes)")
+        else:
+            learner = trainer.place(trainer.init(jax.random.key(config.seed)))
+            extra = {"seconds": {}, "faults": 0}
+        # The environment, the compiled pieces and the learner, jitted init and all: part of the
+        # 12.3 s of the preset's RL stage that no stage held (one H100, forty-fourth session).
+        extra["seconds"]["setup"] = extra["seconds"].get("setup", 0.0) + time.time() - started
+        if not resumed:
+            if compile_ahead:  # traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work
+                t0 = time.time()
+                # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that
+                # phases 1-2 keep, so the step's outputs have them too and the evaluation's rollout
+                # (the side batch's, compiled in phase 1) is not compiled again.
+                ahead = _compile_on_a_thread(trainer.iteration.lower(learner))
+                extra["seconds"]["compile_iteration"] = time.time() - t0  # the wait for the rest is added below
             t0 = time.time()
-            # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that
-            # phases 1-2 keep, so the step's outputs have them too and the evaluation's rollout
-            # (the side batch's, compiled in phase 1) is not compiled again.
-            ahead = _compile_on_a_thread(trainer.iteration.lower(learner))
-            extra["seconds"]["compile_iteration"] = time.time() - t0  # the wait for the rest is added below
-        t0 = time.time()
-        k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
-        demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
-        ok = demo["valid"].astype(bool)
-        learner, bc_loss = trainer.clone(learner, demo["obs"][ok], demo["label"][ok])
-        learner = trainer.place(learner)
-        extra["seconds"]["behaviour_cloning"] = time.time() - t0
-        log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} demonstrations, loss {bc_loss:.5f}")
-        t0 = time.time()
-        pre = side().episodes(learner, k_pre, config.pretrain_episodes, 1.0)
-        learner, est_loss = trainer.pretrain(learner, pre)
-        pred = trainer.predict(learner, pre)
-        extra["seconds"]["estimator_pretraining"] = time.time() - t0
-        extra["pretrain"] = {"loss": est_loss, "train_mae": float(np.mean(np.abs(pred - pre["phi"])[pre["valid"]]))}
-        extra["faults"] = int((~demo["valid"].astype(bool)).sum() + (~pre["valid"].astype(bool)).sum())
-        log(f"phase 2: estimator pretrained on {int(pre['valid'].sum())} episodes, loss {est_loss:.5f}")
-        ckpt.save(0, learner, extra)
+            k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
+            demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
+            ok = demo["valid"].astype(bool)
+            learner, bc_loss = trainer.clone(learner, demo["obs"][ok], demo["label"][ok])
+            learner = trainer.place(learner)
+            extra["seconds"]["behaviour_cloning"] = time.time() - t0
+            log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} demonstrations, loss {bc_loss:.5f}")
+            t0 = time.time()
+            pre = side().episodes(learner, k_pre, config.pretrain_episodes, 1.0)
+            learner, est_loss = trainer.pretrain(learner, pre)
+            pred = trainer.predict(learner, pre)
+            extra["seconds"]["estimator_pretraining"] = time.time() - t0
+            extra["pretrain"] = {"loss": est_loss, "train_mae": float(np.mean(np.abs(pred - pre["phi"])[pre["valid"]]))}
+            extra["faults"] = int((~demo["valid"].astype(bool)).sum() + (~pre["valid"].astype(bool)).sum())
+            log(f"phase 2: estimator pretrained on {int(pre['valid'].sum())} episodes, loss {est_loss:.5f}")
+            ckpt.save(0, learner, extra)
 
-    start_iteration = int(learner.iteration)
-    if start_iteration < config.iterations:  # an earlier, shorter run's evaluation no longer scores this one
-        for path in (evaluation_path, episodes_path(evaluation_path)):
-            with contextlib.suppress(FileNotFoundError):
-                os.remove(path)
-    rows = _history_rows(history_path, start_iteration)
-    _write_history(history_path, rows)
-    from tensorboardX import SummaryWriter
+        start_iteration = int(learner.iteration)
+        if start_iteration < config.iterations:  # an earlier, shorter run's evaluation no longer scores this one
+            for path in (evaluation_path, episodes_path(evaluation_path)):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(path)
+        rows = _history_rows(history_path, start_iteration)
+        _write_history(history_path, rows)
+        from tensorboardX import SummaryWriter
 
-    board = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=start_iteration + 1)
-    bar = Progress(config.iterations, "iterations", label="phase 3 ", done=start_iteration, quiet=quiet)
-    status, last = "finished", None
-    window = max(1, round(WINDOW_EPISODES / config.envs))
-    phase3 = extra["seconds"].get("joint_training", 0.0)
-    if int(learner.iteration) < config.iterations:
-        t0 = time.time()  # compiled before the loop, so that iteration times are run times
-        step = ahead.result() if ahead is not None else trainer.iteration.lower(learner).compile()
-        extra["seconds"]["compile_iteration"] = extra["seconds"].get("compile_iteration", 0.0) + time.time() - t0
-        log(f"phase 3: training step compiled in {time.time() - t0:.1f} s")
-    while int(learner.iteration) < config.iterations:
-        if last is not None and overruns(last):
-            status = "paused"
-            break
-        t0 = time.time()
-        learner, metrics = step(learner)
-        metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-        last = time.time() - t0
-        phase3 += last
-        i = int(learner.iteration)
-        row = {"iteration": i, "episodes": int(learner.episodes), "seconds": round(last, 4), **metrics}
-        rows.append(row)
-        extra["faults"] = int(extra["faults"] + metrics["faults"])
-        for k, v in metrics.items():
-            board.add_scalar(f"active/{k}", v, i)
-        recent = rows[-window:]  # Fig. 3's moving averages, as they stand
-        board.add_scalar("active/mae_moving", float(np.mean([float(r["mae"]) for r in recent])), i)
-        board.add_scalar("active/rmse_moving", float(np.sqrt(np.mean([float(r["rmse"]) ** 2 for r in recent]))), i)
-        bar.update(i, f"MAE {metrics['mae']:.4f} gate {metrics['gate']:.2f}")
-        if i % config.checkpoint_iterations == 0 or i == config.iterations:
-            _write_history(history_path, rows)
+        board = SummaryWriter(os.path.join(out, "tensorboard"), purge_step=start_iteration + 1)
+        bar = Progress(config.iterations, "iterations", label="phase 3 ", done=start_iteration, quiet=quiet)
+        status, last = "finished", None
+        window = max(1, round(WINDOW_EPISODES / config.envs))
+        phase3 = extra["seconds"].get("joint_training", 0.0)
+        if int(learner.iteration) < config.iterations:
+            t0 = time.time()  # compiled before the loop, so that iteration times are run times
+            step = ahead.result() if ahead is not None else trainer.iteration.lower(learner).compile()
+            extra["seconds"]["compile_iteration"] = extra["seconds"].get("compile_iteration", 0.0) + time.time() - t0
+            log(f"phase 3: training step compiled in {time.time() - t0:.1f} s")
+        while int(learner.iteration) < config.iterations:
+            if last is not None and overruns(last):
+                status = "paused"
+                break
+            t0 = time.time()
+            learner, metrics = step(learner)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            last = time.time() - t0
+            phase3 += last
+            i = int(learner.iteration)
+            row = {"iteration": i, "episodes": int(learner.episodes), "seconds": round(last, 4), **metrics}
+            rows.append(row)
+            extra["faults"] = int(extra["faults"] + metrics["faults"])
+            for k, v in metrics.items():
+                board.add_scalar(f"active/{k}", v, i)
+            recent = rows[-window:]  # Fig. 3's moving averages, as they stand
+            board.add_scalar("active/mae_moving", float(np.mean([float(r["mae"]) for r in recent])), i)
+            board.add_scalar("active/rmse_moving", float(np.sqrt(np.mean([float(r["rmse"]) ** 2 for r in recent]))), i)
+            bar.update(i, f"MAE {metrics['mae']:.4f} gate {metrics['gate']:.2f}")
+            if i % config.checkpoint_iterations == 0 or i == config.iterations:
+                _write_history(history_path, rows)
+                extra["seconds"]["joint_training"] = phase3
+                ckpt.save(i, learner, extra)
+        bar.close()
+        board.close()
+        ckpt.wait()
+        if status == "paused" and (not rows or int(rows[-1]["iteration"]) != ckpt.latest()):
             extra["seconds"]["joint_training"] = phase3
-            ckpt.save(i, learner, extra)
-    bar.close()
-    board.close()
-    if status == "paused" and (not rows or int(rows[-1]["iteration"]) != ckpt.latest()):
-        extra["seconds"]["joint_training"] = phase3
-        ckpt.save(int(learner.iteration), learner, extra)
-    _write_history(history_path, rows)
-    # The evaluation is a side-batch rollout like phase 1's, compile and all: phase 1's time stands
-    # in for it, so that a run inside a lent machine's call is not killed in it (the next
-    # invocation, finding every iteration done, evaluates).
-    if status == "finished" and eval_episodes and overruns(extra["seconds"].get("behaviour_cloning", 0.0)):
-        status = "paused"
-    summary = summarise(out, config, env, extra, status)
-    if status == "finished" and eval_episodes:
-        t0 = time.time()
-        summary["eval"] = _evaluate(side(), learner, eval_episodes, eval_seed, evaluation_path)
-        summary["eval"]["seconds"] = time.time() - t0
-        _write_json(os.path.join(out, "metrics.json"), summary)
-        for name in ("deterministic", "sampled"):
-            log(f"eval, {name} policy: MAE {summary['eval'][name]['eval_mae']:.4f}, "
-                f"RMSE {summary['eval'][name]['eval_rmse']:.4f} on {summary['eval'][name]['n']} episodes")
-    log(f"{status}: {summary['episodes']} phase-3 episodes; MAE {summary['moving_mae']:.4f}, "
-        f"RMSE {summary['moving_rmse']:.4f} (moving averages over the last {summary['window']} episodes)")
-    return summary
+            ckpt.save(int(learner.iteration), learner, extra)
+        _write_history(history_path, rows)
+        # The evaluation is a side-batch rollout like phase 1's, compile and all: phase 1's time stands
+        # in for it, so that a run inside a lent machine's call is not killed in it (the next
+        # invocation, finding every iteration done, evaluates).
+        if status == "finished" and eval_episodes and overruns(extra["seconds"].get("behaviour_cloning", 0.0)):
+            status = "paused"
+        summary = summarise(out, config, env, extra, status)
+        if status == "finished" and eval_episodes:
+            t0 = time.time()
+            summary["eval"] = _evaluate(side(), learner, eval_episodes, eval_seed, evaluation_path)
+            summary["eval"]["seconds"] = time.time() - t0
+            _write_json(os.path.join(out, "metrics.json"), summary)
+            for name in ("deterministic", "sampled"):
+                log(f"eval, {name} policy: MAE {summary['eval'][name]['eval_mae']:.4f}, "
+                    f"RMSE {summary['eval'][name]['eval_rmse']:.4f} on {summary['eval'][name]['n']} episodes")
+        log(f"{status}: {summary['episodes']} phase-3 episodes; MAE {summary['moving_mae']:.4f}, "
+            f"RMSE {summary['moving_rmse']:.4f} (moving averages over the last {summary['window']} episodes)")
+        return summary
+    finally:
+        ckpt.wait()
 
 
 def _compile_on_a_thread(lowered) -> concurrent.futures.Future:

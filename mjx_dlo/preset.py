@@ -8,7 +8,8 @@ Stages, in order, each kept when finished so that the same command run again con
    pretraining, joint PPO training, checkpointed every `checkpoint_every` episodes; stopped
    cleanly by `time_limit`; a finished run evaluates itself on 100 fresh episodes.
 Then `stages.json` and `stages.md` at the top of the run: wall time per stage (summed over
-all invocations of a resumed run) and our numbers beside the paper's.
+all invocations of a resumed run), the time of each invocation that no stage holds (its start and
+imports, the setup between stages, writes), and our numbers beside the paper's.
 
 The stages share nothing but the run directory, so each can also run alone (`train.py --task
 compare-modes`, `train.py --task active`).
@@ -62,32 +63,43 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
-              data_root: str | None = None, env=None, compile_ahead: bool = True) -> dict:
+              data_root: str | None = None, env=None, compile_ahead: bool = True,
+              started: float | None = None) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
     kill-safe), the active stage gets what is left and pauses with a checkpoint. `env`
     replaces the active-perception environment (tests); `data_root` is where the datasets are
-    kept (default `out/modes/data`); `compile_ahead` is `active.train`'s.
+    kept (default `out/modes/data`); `compile_ahead` is `active.train`'s. `started` (a
+    `time.time()`) is when this invocation began, for its wall time (default: now; train.py
+    passes its process's start, before the imports).
     """
     from mjx_dlo import active, compare
 
     if active_config.episodes != preset.active_episodes:
         raise InputError(f"the {preset.name} preset trains {preset.active_episodes} active episodes, "
                          f"not {active_config.episodes}")
-    started = time.time()
+    started = time.time() if started is None else started
     os.makedirs(out, exist_ok=True)
     modes_run, active_run = os.path.join(out, "modes"), os.path.join(out, "active")
+    before = _stage_total(modes_run, active_run)  # earlier invocations' stages (a killed one's too)
+
+    def stages(status: str) -> dict:  # stages.json, this invocation's wall time beside its stages'
+        invocations = (_read(os.path.join(out, "stages.json")) or {}).get("invocations", [])
+        invocation = {"wall_seconds": round(time.time() - started, 2),
+                      "stage_seconds": round(_stage_total(modes_run, active_run) - before, 2)}
+        return write_stages(out, preset, modes_run, active_run, status, active_config.scene, [*invocations, invocation])
+
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
                           envs=preset.generation_envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
-        return write_stages(out, preset, modes_run, active_run, "paused", active_config.scene)
+        return stages("paused")
     if _finished(active_run, active_config):
-        return write_stages(out, preset, modes_run, active_run, "finished", active_config.scene)  # nothing left to run
+        return stages("finished")  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
                            time_limit=left, compile_ahead=compile_ahead)
-    return write_stages(out, preset, modes_run, active_run, summary["status"], active_config.scene)
+    return stages(summary["status"])
 
 
 def _finished(run: str, config: active.ActiveConfig) -> bool:
@@ -102,23 +114,41 @@ def _finished(run: str, config: active.ActiveConfig) -> bool:
                 and os.path.exists(os.path.join(run, "eval.json")))
 
 
-def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str, scene: str) -> dict:
-    """stages.json and stages.md from what the two stages wrote (in `scene`, a `config.SCENES` name)."""
+def _stages(modes_run: str, active_run: str) -> list[tuple[str, float]]:
+    """(stage, wall seconds summed over invocations), from what the two stages wrote."""
+    timings = _read(os.path.join(modes_run, "timings.json")) or {}
+    stages = [(k.removesuffix("_s"), float(v)) for k, v in timings.items() if k.endswith("_s")]
+    metrics = _read(os.path.join(active_run, "metrics.json")) or {}
+    stages += [(f"active_{k}", float(v)) for k, v in metrics.get("seconds", {}).items()]
+    evaluation = metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
+    if evaluation and "seconds" in evaluation:
+        stages.append(("active_eval", float(evaluation["seconds"])))
+    return stages
+
+
+def _stage_total(modes_run: str, active_run: str) -> float:
+    return sum(s for _, s in _stages(modes_run, active_run))
+
+
+def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str, scene: str,
+                 invocations: list[dict] | None = None) -> dict:
+    """stages.json and stages.md from what the two stages wrote (in `scene`, a `config.SCENES`
+    name). `invocations`: each invocation's {"wall_seconds", "stage_seconds"}, its wall time and
+    the stage time it added; what the second leaves of the first no stage holds."""
     from mjx_dlo.data import _atomic_json
     from mjx_dlo.figures import PAPER_MAE
 
-    timings = _read(os.path.join(modes_run, "timings.json")) or {}
-    stages = [(k.removesuffix("_s"), v) for k, v in timings.items() if k.endswith("_s")]
+    stages = _stages(modes_run, active_run)
+    invocations = invocations or []
     metrics = _read(os.path.join(active_run, "metrics.json")) or {}
-    stages += [(f"active_{k}", v) for k, v in metrics.get("seconds", {}).items()]
     evaluation = metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
-    if evaluation and "seconds" in evaluation:
-        stages.append(("active_eval", evaluation["seconds"]))
     modes = _read(os.path.join(modes_run, "summary.json")) or {}
     result = {
         "preset": dataclasses.asdict(preset), "scene": scene, "status": status,
-        "stages": [{"stage": name, "seconds": round(float(s), 2)} for name, s in stages],
-        "total_seconds": round(float(sum(s for _, s in stages)), 2),
+        "stages": [{"stage": name, "seconds": round(s, 2)} for name, s in stages],
+        "total_seconds": round(sum(s for _, s in stages), 2),
+        "invocations": invocations,
+        "outside_stages_seconds": round(sum(i["wall_seconds"] - i["stage_seconds"] for i in invocations), 2),
         "modes": {m: {"mae": s["mae"], "rmse": s["rmse"], "paper_mae": PAPER_MAE.get(int(m))} for m, s in modes.items()},
         "active": {"episodes": metrics.get("episodes"), "status": metrics.get("status"),
                    "eval": {k: evaluation[k] for k in ("deterministic", "sampled") if evaluation and k in evaluation},
@@ -133,7 +163,13 @@ def _markdown(r: dict) -> str:
     lines = [f"# The paper's pipeline ({r['preset']['name']} preset, scene {r['scene']}): {r['status']}", "",
              "| stage | wall time [s] |", "| --- | --- |"]
     lines += [f"| {s['stage']} | {s['seconds']:.1f} |" for s in r["stages"]]
-    lines += [f"| **total** | **{r['total_seconds']:.1f}** |", "",
+    lines += [f"| **total** | **{r['total_seconds']:.1f}** |"]
+    if r["invocations"]:  # a killed invocation's stages count above, its wall time nowhere
+        n = len(r["invocations"])
+        lines += [f"| outside the stages: start, imports, setup, writes ({n} invocation{'s' * (n > 1)}) | "
+                  f"{r['outside_stages_seconds']:.1f} |",
+                  f"| **with it** | **{r['total_seconds'] + r['outside_stages_seconds']:.1f}** |"]
+    lines += ["",
               "| result | ours | paper |", "| --- | --- | --- |"]
     for m, s in sorted(r["modes"].items()):
         paper = f"{s['paper_mae']:.4f}" if s["paper_mae"] is not None else "-"

@@ -401,8 +401,13 @@ def build(report: dict, out_dir: str, frames: bool = True) -> dict[str, str]:
     md += ["## Wall time per stage", ""]
     stages = stage_times(report)
     if stages:
-        md += _table(["stage", "wall time [s]"], [[n, f"{s:.1f}"] for n, s in stages]
-                     + [["**total**", f"**{sum(s for _, s in stages):.1f}**"]])
+        total = sum(s for _, s in stages)
+        outside = (report["stages"] or {}).get("outside_stages_seconds")  # a preset's invocations
+        rows = [[n, f"{s:.1f}"] for n, s in stages] + [["**total**", f"**{total:.1f}**"]]
+        if outside is not None:
+            rows += [["outside the stages: start, imports, setup, writes", f"{outside:.1f}"],
+                     ["**with it**", f"**{total + outside:.1f}**"]]
+        md += _table(["stage", "wall time [s]"], rows)
     else:
         md += ["No timings recorded in these runs.", ""]
     md += ["## Environment", ""] + environment(report)

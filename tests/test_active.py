@@ -150,6 +150,28 @@ def test_figure_tensorboard_and_checkpoints_are_written(trained):
     assert steps and steps[-1] == 4 and set(steps) <= {0, 2, 4}
 
 
+def test_a_checkpoint_keeps_what_was_saved_while_it_is_written(tmp_path, monkeypatch):
+    """`save` returns before orbax writes: what the run then donates or changes (the learner's
+    buffers to the next step, `extra`'s times) must not reach the checkpoint."""
+    from orbax.checkpoint._src.handlers import json_checkpoint_handler as handler
+
+    def slow_dumps(x):  # a write that comes after the run has moved on, as on the H100 (2-3 s)
+        time.sleep(0.5)
+        return json.dumps(x)
+    monkeypatch.setattr(handler, "json", SimpleNamespace(dumps=slow_dumps, loads=json.loads))
+    ckpt = active._Checkpoints(str(tmp_path))
+    tree = {"w": jnp.arange(4.0), "n": jnp.int32(3)}
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
+    extra = {"seconds": {"setup": 1.5}, "faults": 0}
+    ckpt.save(7, tree, extra)
+    later = jax.jit(lambda t: jax.tree.map(lambda x: x + 1, t), donate_argnums=0)(tree)
+    extra["seconds"]["setup"], extra["faults"] = 9.0, 2
+    restored, saved = ckpt.restore(abstract)
+    assert ckpt.latest() == 7 and saved == {"seconds": {"setup": 1.5}, "faults": 0}
+    assert restored["w"].tolist() == [0.0, 1.0, 2.0, 3.0] and int(restored["n"]) == 3
+    assert later["w"].tolist() == [1.0, 2.0, 3.0, 4.0]
+
+
 def test_a_finished_run_evaluates_itself(trained):
     result = trained.summary["eval"]
     with open(os.path.join(trained.run, "eval.json")) as f:

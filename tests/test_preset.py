@@ -10,6 +10,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -51,21 +54,33 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     assert done["modes"] == first["modes"]
     names = [s["stage"] for s in done["stages"]]
     assert names[:4] == [s["stage"] for s in first["stages"]]
-    assert {"active_behaviour_cloning", "active_estimator_pretraining", "active_joint_training",
+    assert {"active_setup", "active_behaviour_cloning", "active_estimator_pretraining", "active_joint_training",
             "active_eval"} <= set(names)
     assert done["total_seconds"] == pytest.approx(sum(s["seconds"] for s in done["stages"]), abs=0.1)
+    # Each invocation's wall time beside the stage time it added: the rest is in no stage.
+    calls = done["invocations"]
+    assert len(calls) == 2 and calls[0] == first["invocations"][0]
+    assert calls[0]["stage_seconds"] == pytest.approx(first["total_seconds"], abs=0.05)
+    assert sum(c["stage_seconds"] for c in calls) == pytest.approx(done["total_seconds"], abs=0.05)
+    assert all(0 < c["stage_seconds"] <= c["wall_seconds"] + 0.01 for c in calls)
+    assert done["outside_stages_seconds"] == pytest.approx(sum(c["wall_seconds"] - c["stage_seconds"] for c in calls),
+                                                           abs=0.05)
     det = done["active"]["eval"]["deterministic"]
     assert 0 <= det["eval_mae"] <= det["eval_rmse"] <= 1 and done["active"]["paper"]["eval_mae"] == 0.0192
     with open(os.path.join(out, "stages.json")) as f:
         assert json.load(f) == json.loads(json.dumps(done))
     md = open(os.path.join(out, "stages.md")).read()
     assert "| **total** |" in md and "0.0192" in md and "| Mode 3 test MAE (1D CNN) |" in md
+    assert f"| **with it** | **{done['total_seconds'] + done['outside_stages_seconds']:.1f}** |" in md
     assert "scene explicit_1ms" in md.splitlines()[0]
     # Once finished, running it again trains nothing more and reports the same numbers.
+    # (An invocation's wall time starts where the caller says: train.py's, at its imports.)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(active, "train", counted)
-        again = run(None)
+        again = preset.run_paper(out, TINY, MODES_CONFIG, ACTIVE_CONFIG, impl="jax", quiet=True, data_root=root,
+                                 env=_env(), started=time.time() - 100)
     assert spy == [None] and again["active"] == done["active"] and again["modes"] == done["modes"]
+    assert again["invocations"][:2] == calls and again["invocations"][2]["wall_seconds"] >= 100
     # Another setting is not taken for a finished run: the RL stage refuses it, in one line.
     with pytest.raises(InputError, match="another setting"):
         preset.run_paper(out, TINY, MODES_CONFIG, dataclasses.replace(ACTIVE_CONFIG, seed=1), impl="jax",
@@ -84,6 +99,16 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert err.count("\n") == 1 and "--generation-envs is the preset's" in err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
+
+
+def test_train_py_ends_with_its_status_and_its_words():
+    """train.py ends its process without Python's teardown (`exit_now`): the status and what it
+    printed still arrive, one line and no traceback."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "train.py", "--preset", "paper", "--episodes", "5"], cwd=root,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: --preset paper fixes")
 
 
 def test_generation_runs_in_its_own_batch_unless_generation_envs_says(monkeypatch, tmp_path):

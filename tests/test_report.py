@@ -71,7 +71,15 @@ def test_a_preset_layout_reads_both_stages(gpu_runs, tmp_path):
     assert report.kind_of(str(preset)) == "preset"
     md = report.report([str(preset)], frames=False)["markdown"]
     assert "| Mode 2 | 0.0011 | 0.0013 | 0.0049 |" in md and "| mjx_dlo, deterministic policy | 20,480 | 0.0179 |" in md
-    assert (preset / "report.html").exists()
+    assert (preset / "report.html").exists() and "outside the stages" not in md
+    # The preset's own record adds the time its invocations spent in no stage.
+    from mjx_dlo.preset import PRESETS, write_stages
+
+    stages = write_stages(str(preset), PRESETS["paper"], str(preset / "modes"), str(preset / "active"), "finished",
+                          "explicit_1ms", [{"wall_seconds": 1000.0, "stage_seconds": 960.0}])
+    md = report.report([str(preset)], frames=False)["markdown"]
+    assert "| outside the stages: start, imports, setup, writes | 40.0 |" in md
+    assert f"| **with it** | **{stages['total_seconds'] + 40:.1f}** |" in md
 
 
 def test_unknown_directories_and_bad_options_exit_2(tmp_path, capsys):
