@@ -198,7 +198,7 @@ def exit_now(code: int) -> None:
     """Ends the process without Python's teardown. A process that held the GPU spent ~8 s between
     its last write and its exit (the paper preset, one H100, forty-fourth session: JAX's, Warp's
     and CUDA's teardown); by now every file is closed and every checkpoint written (a run waits for
-    its last), so there is nothing left to tear down for."""
+    its last), so the teardown has nothing left to finish."""
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()

@@ -561,10 +561,11 @@ class _Checkpoints:
 
     `save` returns once orbax has the learner off the device (it copies before returning, so the
     next step may take over the donated buffers) and writes it in the background, beside the next
-    iteration: on one H100 each write took 2.3-3.1 s (orbax's "Waiting for previous save"
-    warnings, forty-fourth session), time outside every stage while each save waited for its own.
-    A kill during a write leaves the checkpoint before it (orbax commits by renaming), so a run
-    loses at most the iterations since that one; `wait` before reading what was saved or leaving."""
+    iteration: on one H100 each write of the preset's ~0.5 GB (nearly all the replay buffer) took
+    2.3-3.1 s (orbax's "Waiting for previous save" warnings, forty-fourth session), time outside
+    every stage while each save waited for its own. A kill during a write leaves the checkpoint
+    before it (orbax commits by renaming), so a run loses at most the iterations since that one;
+    `wait` before reading what was saved or leaving."""
 
     def __init__(self, run: str):
         import orbax.checkpoint as ocp
