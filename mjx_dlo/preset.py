@@ -114,20 +114,25 @@ def _finished(run: str, config: active.ActiveConfig) -> bool:
                 and os.path.exists(os.path.join(run, "eval.json")))
 
 
-def _stages(modes_run: str, active_run: str) -> list[tuple[str, float]]:
-    """(stage, wall seconds summed over invocations), from what the two stages wrote."""
+def _records(modes_run: str, active_run: str) -> tuple[dict, dict, dict | None]:
+    """What the two stages wrote of themselves: compare-modes' timings, the RL stage's metrics and
+    its evaluation (None before it)."""
     timings = _read(os.path.join(modes_run, "timings.json")) or {}
-    stages = [(k.removesuffix("_s"), float(v)) for k, v in timings.items() if k.endswith("_s")]
     metrics = _read(os.path.join(active_run, "metrics.json")) or {}
+    return timings, metrics, metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
+
+
+def _stages(timings: dict, metrics: dict, evaluation: dict | None) -> list[tuple[str, float]]:
+    """(stage, wall seconds summed over invocations), from `_records`."""
+    stages = [(k.removesuffix("_s"), float(v)) for k, v in timings.items() if k.endswith("_s")]
     stages += [(f"active_{k}", float(v)) for k, v in metrics.get("seconds", {}).items()]
-    evaluation = metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
     if evaluation and "seconds" in evaluation:
         stages.append(("active_eval", float(evaluation["seconds"])))
     return stages
 
 
 def _stage_total(modes_run: str, active_run: str) -> float:
-    return sum(s for _, s in _stages(modes_run, active_run))
+    return sum(s for _, s in _stages(*_records(modes_run, active_run)))
 
 
 def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, status: str, scene: str,
@@ -138,10 +143,9 @@ def write_stages(out: str, preset: Preset, modes_run: str, active_run: str, stat
     from mjx_dlo.data import _atomic_json
     from mjx_dlo.figures import PAPER_MAE
 
-    stages = _stages(modes_run, active_run)
+    timings, metrics, evaluation = _records(modes_run, active_run)
+    stages = _stages(timings, metrics, evaluation)
     invocations = invocations or []
-    metrics = _read(os.path.join(active_run, "metrics.json")) or {}
-    evaluation = metrics.get("eval") or _read(os.path.join(active_run, "eval.json"))
     modes = _read(os.path.join(modes_run, "summary.json")) or {}
     result = {
         "preset": dataclasses.asdict(preset), "scene": scene, "status": status,
