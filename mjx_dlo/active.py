@@ -758,10 +758,11 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
                 ckpt.save(i, learner, extra)
         bar.close()
         board.close()
-        ckpt.wait()
-        if status == "paused" and (not rows or int(rows[-1]["iteration"]) != ckpt.latest()):
-            extra["seconds"]["joint_training"] = phase3
-            ckpt.save(int(learner.iteration), learner, extra)
+        if status == "paused":  # a finished run's last save goes on being written beside the evaluation
+            ckpt.wait()
+            if not rows or int(rows[-1]["iteration"]) != ckpt.latest():
+                extra["seconds"]["joint_training"] = phase3
+                ckpt.save(int(learner.iteration), learner, extra)
         _write_history(history_path, rows)
         # The evaluation is a side-batch rollout like phase 1's, compile and all: phase 1's time stands
         # in for it, so that a run inside a lent machine's call is not killed in it (the next

@@ -77,10 +77,23 @@ def trained(tmp_path_factory):
     saved = []
     save = active._Checkpoints.save
 
+    events = []  # saves, waits and the evaluation, in their order
+
     def spy(self, step, learner, extra):
         save(self, step, learner, extra)
         saved.append(step)
+        events.append(f"save {step}")
         spy.last = learner  # earlier ones are donated to the next iteration; the last one is not
+
+    wait, evaluate = active._Checkpoints.wait, active._evaluate
+
+    def waits(self):
+        events.append("wait")
+        wait(self)
+
+    def evaluates(*args, **kwargs):
+        events.append("evaluate")
+        return evaluate(*args, **kwargs)
 
     compiles = []  # the side batch's rollout compiles after each `episodes` call
     episodes = active.Trainer.episodes
@@ -93,8 +106,11 @@ def trained(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(active._Checkpoints, "save", spy)
         mp.setattr(active.Trainer, "episodes", count)
+        mp.setattr(active._Checkpoints, "wait", waits)
+        mp.setattr(active, "_evaluate", evaluates)
         summary = active.train(run, CONFIG, env=_env(), quiet=True)
-    return SimpleNamespace(run=run, summary=summary, saved=saved, live=spy.last, collect_compiles=compiles)
+    return SimpleNamespace(run=run, summary=summary, saved=saved, live=spy.last, collect_compiles=compiles,
+                           events=events)
 
 
 @pytest.fixture(scope="session")
@@ -148,6 +164,12 @@ def test_figure_tensorboard_and_checkpoints_are_written(trained):
     assert trained.saved == [0, 2, 4]
     steps = sorted(int(d) for d in os.listdir(os.path.join(trained.run, "checkpoints")) if d.isdigit())
     assert steps and steps[-1] == 4 and set(steps) <= {0, 2, 4}
+
+
+def test_the_last_checkpoint_is_written_beside_the_evaluation(trained):
+    """A finished run evaluates while orbax writes its last checkpoint (~3 s of the preset's on
+    one H100) and waits for that write only before it returns."""
+    assert trained.events[-3:] == ["save 4", "evaluate", "wait"]
 
 
 def test_a_checkpoint_keeps_what_was_saved_while_it_is_written(tmp_path, monkeypatch):
