@@ -240,6 +240,7 @@ class Trainer:
         # One compile: run eagerly, Flax's initialisers are ~170 small ones (a 2-core CPU: 16.9 s
         # eagerly, 7.3 s jitted, tracing included; one of 184 leaves differs, by 7e-9, rounding).
         self._init = jax.jit(self._fresh)
+        self._rollout_ahead: concurrent.futures.Future | None = None  # `compile_collect`'s
 
     # -- sharding ----------------------------------------------------------------------------
     def _spec(self, learner: Learner):
@@ -444,6 +445,18 @@ class Trainer:
 
         return self._sharded(fn, (P(), P(), P(), P(AXIS), P()), P(AXIS))
 
+    def compile_collect(self, learner: Learner) -> concurrent.futures.Future:
+        """Lowers `collect` for `learner`'s types and compiles it on a host thread; `episodes`
+        then runs that executable, and `collect` itself is never compiled. The preset starts it
+        while its CNNs train: on one H100 behaviour cloning took 52-69 s, of which the rollout's run
+        is ~17 s (the evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
+        self._rollout_ahead = _compile_on_a_thread(self.collect.lower(
+            *self._collect_args(learner, jax.random.key(0), np.zeros(self.config.envs, np.float32), False)))
+        return self._rollout_ahead
+
+    def _collect_args(self, learner: Learner, key: jax.Array, noise: np.ndarray, scripted: bool) -> tuple:
+        return (learner.agent, learner.normaliser, jax.random.key_data(key), jnp.asarray(noise), jnp.asarray(scripted))
+
     def episodes(self, learner: Learner, key: jax.Array, n: int, noise: float | np.ndarray,
                  scripted: bool = False) -> dict:
         """n episodes on the host (whole batches of envs, the extra ones dropped); `noise` is
@@ -451,11 +464,11 @@ class Trainer:
         envs, batches = self.config.envs, math.ceil(n / self.config.envs)
         noise = np.broadcast_to(np.asarray(noise, np.float32), (n,))
         noise = np.concatenate([noise, np.zeros(batches * envs - n, np.float32)])  # the dropped envs'
+        collect = self.collect if self._rollout_ahead is None else self._rollout_ahead.result()
         out = []
         for b, k in enumerate(jax.random.split(key, batches)):
-            out.append(jax.device_get(self.collect(learner.agent, learner.normaliser, jax.random.key_data(k),
-                                                   jnp.asarray(noise[b * envs:(b + 1) * envs]),
-                                                   jnp.asarray(scripted))))
+            out.append(jax.device_get(collect(*self._collect_args(learner, k, noise[b * envs:(b + 1) * envs],
+                                                                  scripted))))
         return {name: np.concatenate([o[name] for o in out])[:n] for name in out[0]}
 
     # -- phases 1 and 2 ------------------------------------------------------------------------
@@ -629,26 +642,26 @@ def side_batch(config: ActiveConfig, episodes: int) -> int:
     return min(config.envs, whole_groups(episodes, config.episodes_per_update))
 
 
-def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
-          quiet: bool = False, time_limit: float | None = None, devices=None, eval_episodes: int = 100,
-          eval_seed: int = 12345, compile_ahead: bool = True) -> dict:
-    """Phases 1-3 into the run directory `out`, then (once finished) `evaluate` on
-    `eval_episodes` fresh episodes; returns the summary (also metrics.json).
+@dataclasses.dataclass
+class Prepared:
+    """What `train` builds before phase 1 of a fresh run, built ahead of it by `prepare`."""
 
-    A run directory that exists needs `resume` (continue from its last checkpoint: the same
-    numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
-    checkpoint, before an iteration that would not finish in time (status 'paused'), and before
-    an evaluation that would not (phase 1's time standing in for its). `compile_ahead`: a fresh
-    run compiles phase 3's step on a host thread while phases 1 and 2 run (False: after them)."""
-    started = time.time()
+    trainer: Trainer
+    side: Trainer
+    """The side batch's (phases 1-2, the evaluation), its rollout compiling."""
+    learner: Learner
+    """Fresh, placed: what phase 1 starts from."""
+    iteration: concurrent.futures.Future
+    """Phase 3's step, compiling."""
+    rollout: concurrent.futures.Future
+    seconds: dict[str, float]
+    """Host time spent building them: setup, compile_iteration, compile_rollout (lowering)."""
 
-    def overruns(seconds: float) -> bool:  # would work of this many seconds end after time_limit?
-        return time_limit is not None and time.time() - started + seconds > time_limit
 
-    devices = list(devices if devices is not None else jax.devices())
+def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int):
+    """The run's Trainer and a function making the side batch's (once, when first asked)."""
     env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
-    env = env_for(config.envs)
-    trainer = Trainer(env, config, devices)
+    trainer = Trainer(env_for(config.envs), config, devices)
     side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes,
                                        len(EVAL_POLICIES) * eval_episodes))
 
@@ -656,6 +669,64 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
     def side() -> Trainer:
         return Trainer(env_for(side_envs), dataclasses.replace(config, envs=side_envs), devices)
 
+    return trainer, side
+
+
+def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100) -> Prepared:
+    """A fresh run's trainers and learner, with phase 3's step and the side batch's rollout
+    compiling on host threads, for `train(..., prepared=)`: the preset calls it between its
+    generation and its CNNs, so that both compiles run beside the CNNs' training (44 s of small
+    GPU work with the host idle, one H100) instead of in behaviour cloning and after phase 2."""
+    t0 = time.time()
+    devices = list(devices if devices is not None else jax.devices())
+    trainer, side = _trainers(config, env, impl, devices, eval_episodes)
+    side_trainer = side()
+    learner = trainer.place(trainer.init(jax.random.key(config.seed)))
+    seconds = {"setup": time.time() - t0}
+    t0 = time.time()
+    # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that phases
+    # 1-2 keep, so the step's outputs have them too and the evaluation's rollout runs as compiled.
+    iteration = _compile_on_a_thread(trainer.iteration.lower(learner))
+    seconds["compile_iteration"] = time.time() - t0
+    t0 = time.time()
+    rollout = side_trainer.compile_collect(learner)
+    seconds["compile_rollout"] = time.time() - t0
+    return Prepared(trainer, side_trainer, learner, iteration, rollout, seconds)
+
+
+def has_checkpoint(run: str) -> bool:
+    """Whether `run` holds a checkpoint that `train(..., resume=True)` would continue from."""
+    directory = os.path.join(run, "checkpoints")
+    return os.path.isdir(directory) and any(name.isdigit() for name in os.listdir(directory))
+
+
+def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: bool = False, overwrite: bool = False,
+          quiet: bool = False, time_limit: float | None = None, devices=None, eval_episodes: int = 100,
+          eval_seed: int = 12345, compile_ahead: bool = True, prepared: Prepared | None = None) -> dict:
+    """Phases 1-3 into the run directory `out`, then (once finished) `evaluate` on
+    `eval_episodes` fresh episodes; returns the summary (also metrics.json).
+
+    A run directory that exists needs `resume` (continue from its last checkpoint: the same
+    numbers as an uninterrupted run) or `overwrite`. `time_limit` [s] stops cleanly, with a
+    checkpoint, before an iteration that would not finish in time (status 'paused'), and before
+    an evaluation that would not (phase 1's time standing in for its). `compile_ahead`: a fresh
+    run compiles phase 3's step on a host thread while phases 1 and 2 run (False: after them).
+    `prepared` (`prepare`'s, for this config and `eval_episodes`) replaces what a fresh run
+    builds first; a run that resumes does without it."""
+    started = time.time()
+
+    def overruns(seconds: float) -> bool:  # would work of this many seconds end after time_limit?
+        return time_limit is not None and time.time() - started + seconds > time_limit
+
+    if prepared is not None:
+        if prepared.trainer.config != config:
+            raise ValueError("`prepared` was built for another config")
+        trainer, devices = prepared.trainer, prepared.trainer.devices
+        side = lambda: prepared.side  # noqa: E731
+    else:
+        devices = list(devices if devices is not None else jax.devices())
+        trainer, side = _trainers(config, env, impl, devices, eval_episodes)
+    env = trainer.env
     spec = _spec_of(config, env, len(devices))
     run_json = os.path.join(out, "run.json")
     if os.path.exists(out) and os.listdir(out):
@@ -682,14 +753,24 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         if resumed:
             learner, extra = ckpt.restore(trainer.abstract())
             log(f"resumed at iteration {int(learner.iteration)} ({int(learner.episodes)} phase-3 episodes)")
+            if prepared is not None:  # its side batch's rollout was compiled for a fresh learner's types
+                side = functools.cache(lambda: Trainer(prepared.side.env, prepared.side.config, devices))
+        elif prepared is not None:
+            learner, ahead = prepared.learner, prepared.iteration
+            extra = {"seconds": dict(prepared.seconds), "faults": 0}
         else:
             learner = trainer.place(trainer.init(jax.random.key(config.seed)))
             extra = {"seconds": {}, "faults": 0}
         # The environment, the compiled pieces and the learner, jitted init and all: part of the
         # 12.3 s of the preset's RL stage that no stage held (one H100, forty-fourth session).
         extra["seconds"]["setup"] = extra["seconds"].get("setup", 0.0) + time.time() - started
+        if prepared is not None and not resumed:  # what behaviour cloning would otherwise wait for
+            t0 = time.time()
+            prepared.rollout.result()
+            extra["seconds"]["compile_rollout"] += time.time() - t0
         if not resumed:
-            if compile_ahead:  # traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work
+            # Traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work.
+            if compile_ahead and ahead is None:
                 t0 = time.time()
                 # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that
                 # phases 1-2 keep, so the step's outputs have them too and the evaluation's rollout

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -27,9 +28,10 @@ from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_na
 def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
                   data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
                   quiet: bool = False, overwrite: bool = False, modes: tuple[probes.ModeSpec, ...] = MODES,
-                  scene: str = DEFAULT_SCENE) -> dict:
+                  scene: str = DEFAULT_SCENE, after_generation: Callable[[], None] | None = None) -> dict:
     """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs), their
-    episodes run in `scene` (one of `config.SCENES`)."""
+    episodes run in `scene` (one of `config.SCENES`). `after_generation` is called once the
+    datasets exist, before the CNNs train (the preset starts its RL stage's compiles there)."""
     impl = datasets.resolve_generation_impl(impl)
     named_scene(scene, DataError)
     by_key = {m if isinstance(m, int) else probes.mode(m).label: m for m in modes}
@@ -85,6 +87,9 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
         clock("generate_modes_s", t0)
         for m, meta in zip(modes, metas, strict=True):
             timings[f"rejected_mode{m}"] = meta["rejected"]
+
+    if after_generation is not None:
+        after_generation()
 
     # 2. One estimator per mode; all share one compiled training loop (same shapes).
     trainer = supervised.Trainer(config)

@@ -90,15 +90,23 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
                       "stage_seconds": round(_stage_total(modes_run, active_run) - before, 2)}
         return write_stages(out, preset, modes_run, active_run, status, active_config.scene, [*invocations, invocation])
 
-    compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl,
-                          envs=preset.generation_envs, data_root=data_root, quiet=quiet, scene=active_config.scene)
+    prepared = []
+
+    def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling beside the CNNs
+        up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
+        fresh = not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
+        if compile_ahead and not up and fresh:
+            prepared.append(active.prepare(active_config, env=env, impl=impl))
+
+    compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,
+                          data_root=data_root, quiet=quiet, scene=active_config.scene, after_generation=prepare)
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return stages("paused")
     if _finished(active_run, active_config):
         return stages("finished")  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
-                           time_limit=left, compile_ahead=compile_ahead)
+                           time_limit=left, compile_ahead=compile_ahead, prepared=next(iter(prepared), None))
     return stages(summary["status"])
 
 

@@ -56,6 +56,13 @@ def main() -> None:
             assert np.asarray(buffer.size).tolist() == [16, 16]
         for a, b in zip(jax.tree.leaves(live.agent), jax.tree.leaves(restored.agent), strict=True):
             assert np.array_equal(np.asarray(a), np.asarray(b))
+        # A run prepared ahead (the preset's) on the same two devices: the same numbers.
+        prepared = active.prepare(CONFIG, env=env, eval_episodes=8)
+        again = active.train(os.path.join(tmp, "prepared"), CONFIG, quiet=True, eval_episodes=8, prepared=prepared)
+        assert prepared.side.collect._cache_size() == 0
+        assert again["moving_mae"] == summary["moving_mae"], (again["moving_mae"], summary["moving_mae"])
+        for name in ("deterministic", "sampled"):
+            assert again["eval"][name] == summary["eval"][name], (name, again["eval"][name], summary["eval"][name])
         try:
             active.load(run, env=env, devices=jax.devices()[:1])
             raise AssertionError("a 2-device run loaded on 1 device")

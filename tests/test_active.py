@@ -723,3 +723,21 @@ def test_real_environment_trains_on_cpu(tmp_path):
     assert summary["faults"] == 0 and math.isfinite(summary["moving_mae"])
     assert all(float(r["gate"]) > 0 for r in rows), rows  # the cloned script grasps and drags the cable
     print(f"real environment: {time.time() - t0:.0f} s")
+
+
+def test_a_prepared_run_is_the_run_it_stands_in_for(trained, tmp_path):
+    """`prepare` (the preset's, beside its CNNs) builds the trainers and the learner and compiles
+    phase 3's step and the side batch's rollout on host threads: `train` then runs phases 1-3 and
+    the evaluation on those executables (the side batch's jitted rollout is never compiled) and
+    gets the numbers of a run that built everything itself."""
+    prepared = active.prepare(CONFIG, env=_env())
+    run = str(tmp_path / "run")
+    summary = active.train(run, CONFIG, quiet=True, prepared=prepared)
+    assert prepared.side.collect._cache_size() == 0 and prepared.trainer.iteration._cache_size() == 0
+    rows, expected = _history(run), _history(trained.run)
+    assert [[r[k] for k in METRICS] for r in rows] == [[r[k] for k in METRICS] for r in expected]
+    assert summary["eval"]["deterministic"] == trained.summary["eval"]["deterministic"]
+    assert summary["eval"]["sampled"] == trained.summary["eval"]["sampled"]
+    assert {"setup", "compile_iteration", "compile_rollout"} <= set(summary["seconds"])
+    with pytest.raises(ValueError, match="another config"):
+        active.train(str(tmp_path / "other"), dataclasses.replace(CONFIG, seed=1), quiet=True, prepared=prepared)

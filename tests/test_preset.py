@@ -56,6 +56,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     assert names[:4] == [s["stage"] for s in first["stages"]]
     assert {"active_setup", "active_behaviour_cloning", "active_estimator_pretraining", "active_joint_training",
             "active_eval"} <= set(names)
+    assert "active_compile_rollout" in names  # prepared beside the CNNs (`active.prepare`)
     assert done["total_seconds"] == pytest.approx(sum(s["seconds"] for s in done["stages"]), abs=0.1)
     # Each invocation's wall time beside the stage time it added: the rest is in no stage.
     calls = done["invocations"]
