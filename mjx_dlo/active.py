@@ -780,17 +780,22 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
             t0 = time.time()
             k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))
             demo = side().episodes(learner, k_bc, config.bc_episodes, 0.0, scripted=True)
+            rolled = time.time() - t0  # with the rollout's compile, unless prepared
             ok = demo["valid"].astype(bool)
             learner, bc_loss = trainer.clone(learner, demo["obs"][ok], demo["label"][ok])
             learner = trainer.place(learner)
             extra["seconds"]["behaviour_cloning"] = time.time() - t0
+            extra["behaviour_cloning"] = {"loss": bc_loss, "rollout_seconds": rolled,
+                                          "fit_seconds": extra["seconds"]["behaviour_cloning"] - rolled}
             log(f"phase 1: behaviour cloning on {int(demo['valid'].sum())} demonstrations, loss {bc_loss:.5f}")
             t0 = time.time()
             pre = side().episodes(learner, k_pre, config.pretrain_episodes, 1.0)
+            rolled = time.time() - t0
             learner, est_loss = trainer.pretrain(learner, pre)
             pred = trainer.predict(learner, pre)
             extra["seconds"]["estimator_pretraining"] = time.time() - t0
-            extra["pretrain"] = {"loss": est_loss, "train_mae": float(np.mean(np.abs(pred - pre["phi"])[pre["valid"]]))}
+            extra["pretrain"] = {"loss": est_loss, "train_mae": float(np.mean(np.abs(pred - pre["phi"])[pre["valid"]])),
+                                 "rollout_seconds": rolled, "fit_seconds": extra["seconds"]["estimator_pretraining"] - rolled}
             extra["faults"] = int((~demo["valid"].astype(bool)).sum() + (~pre["valid"].astype(bool)).sum())
             log(f"phase 2: estimator pretrained on {int(pre['valid'].sum())} episodes, loss {est_loss:.5f}")
             ckpt.save(0, learner, extra)
@@ -890,7 +895,8 @@ def summarise(out: str, config: ActiveConfig, env, extra: dict, status: str,
     window = min(max(1, round(window_episodes / config.envs)), max(len(rows), 1))
     summary = {"status": status, "episodes": int(rows[-1]["episodes"]) if rows else 0, "iterations": len(rows),
                "envs": config.envs, "window": window * config.envs, "seconds": extra["seconds"],
-               "faults": extra["faults"], "pretrain": extra.get("pretrain"), "paper": PAPER}
+               "faults": extra["faults"], "behaviour_cloning": extra.get("behaviour_cloning"),
+               "pretrain": extra.get("pretrain"), "paper": PAPER}
     if rows:
         mae = np.array([float(r["mae"]) for r in rows])
         rmse = np.array([float(r["rmse"]) for r in rows])

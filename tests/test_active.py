@@ -149,6 +149,12 @@ def test_metrics_json_summarises_the_finished_run(trained):
     assert summary["moving_mae"] == pytest.approx(np.mean([float(r["mae"]) for r in rows]), rel=1e-9)
     assert summary["moving_rmse"] == pytest.approx(np.sqrt(np.mean([float(r["rmse"]) ** 2 for r in rows])), rel=1e-9)
     assert math.isfinite(summary["pretrain"]["loss"]) and math.isfinite(summary["pretrain"]["train_mae"])
+    # Phases 1-2 each split into their rollout (with its compile) and their fit, for profiling.
+    for phase, stage in (("behaviour_cloning", "behaviour_cloning"), ("pretrain", "estimator_pretraining")):
+        split = summary[phase]
+        assert split["rollout_seconds"] > 0 and split["fit_seconds"] > 0
+        assert split["rollout_seconds"] + split["fit_seconds"] == pytest.approx(summary["seconds"][stage], abs=1e-6)
+    assert math.isfinite(summary["behaviour_cloning"]["loss"])
     assert summary == json.loads(json.dumps(trained.summary))  # train() returns what it wrote
 
 
