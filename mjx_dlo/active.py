@@ -445,14 +445,25 @@ class Trainer:
 
         return self._sharded(fn, (P(), P(), P(), P(AXIS), P()), P(AXIS))
 
-    def compile_collect(self, learner: Learner) -> concurrent.futures.Future:
+    def compile_iteration(self, learner: Learner) -> concurrent.futures.Future:
+        """Lowers `iteration` for `learner` and compiles it on a host thread (XLA compiles with
+        the GIL released, so device work goes on meanwhile). Lowered from the live Learner, not
+        `abstract()`: its avals carry the weak types that phases 1-2 keep, so the step's outputs
+        have them too and the evaluation's rollout (the side batch's, compiled in phase 1) is not
+        compiled again."""
+        return _compile_on_a_thread(self.iteration.lower(learner))
+
+    def compile_collect(self, learner: Learner) -> None:
         """Lowers `collect` for `learner`'s types and compiles it on a host thread; `episodes`
         then runs that executable, and `collect` itself is never compiled. The preset starts it
         while its CNNs train: on one H100 behaviour cloning took 52-69 s, of which the rollout's run
         is ~17 s (the evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
         self._rollout_ahead = _compile_on_a_thread(self.collect.lower(
             *self._collect_args(learner, jax.random.key(0), np.zeros(self.config.envs, np.float32), False)))
-        return self._rollout_ahead
+
+    def collect_ready(self):
+        """`collect`, or the executable `compile_collect` started, once compiled (waits for it)."""
+        return self.collect if self._rollout_ahead is None else self._rollout_ahead.result()
 
     def _collect_args(self, learner: Learner, key: jax.Array, noise: np.ndarray, scripted: bool) -> tuple:
         return (learner.agent, learner.normaliser, jax.random.key_data(key), jnp.asarray(noise), jnp.asarray(scripted))
@@ -464,7 +475,7 @@ class Trainer:
         envs, batches = self.config.envs, math.ceil(n / self.config.envs)
         noise = np.broadcast_to(np.asarray(noise, np.float32), (n,))
         noise = np.concatenate([noise, np.zeros(batches * envs - n, np.float32)])  # the dropped envs'
-        collect = self.collect if self._rollout_ahead is None else self._rollout_ahead.result()
+        collect = self.collect_ready()
         out = []
         for b, k in enumerate(jax.random.split(key, batches)):
             out.append(jax.device_get(collect(*self._collect_args(learner, k, noise[b * envs:(b + 1) * envs],
@@ -653,7 +664,6 @@ class Prepared:
     """Fresh, placed: what phase 1 starts from."""
     iteration: concurrent.futures.Future
     """Phase 3's step, compiling."""
-    rollout: concurrent.futures.Future
     seconds: dict[str, float]
     """Host time spent building them: setup, compile_iteration, compile_rollout (lowering)."""
 
@@ -684,14 +694,12 @@ def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, ev
     learner = trainer.place(trainer.init(jax.random.key(config.seed)))
     seconds = {"setup": time.time() - t0}
     t0 = time.time()
-    # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that phases
-    # 1-2 keep, so the step's outputs have them too and the evaluation's rollout runs as compiled.
-    iteration = _compile_on_a_thread(trainer.iteration.lower(learner))
+    iteration = trainer.compile_iteration(learner)
     seconds["compile_iteration"] = time.time() - t0
     t0 = time.time()
-    rollout = side_trainer.compile_collect(learner)
+    side_trainer.compile_collect(learner)
     seconds["compile_rollout"] = time.time() - t0
-    return Prepared(trainer, side_trainer, learner, iteration, rollout, seconds)
+    return Prepared(trainer, side_trainer, learner, iteration, seconds)
 
 
 def has_checkpoint(run: str) -> bool:
@@ -766,16 +774,12 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
         extra["seconds"]["setup"] = extra["seconds"].get("setup", 0.0) + time.time() - started
         if prepared is not None and not resumed:  # what behaviour cloning would otherwise wait for
             t0 = time.time()
-            prepared.rollout.result()
+            prepared.side.collect_ready()
             extra["seconds"]["compile_rollout"] += time.time() - t0
         if not resumed:
-            # Traced here; XLA's compile (the GIL released) overlaps phases 1-2's device work.
-            if compile_ahead and ahead is None:
+            if compile_ahead and ahead is None:  # traced here, compiled beside phases 1-2's device work
                 t0 = time.time()
-                # Lowered from the live Learner, not `abstract()`: its avals carry the weak types that
-                # phases 1-2 keep, so the step's outputs have them too and the evaluation's rollout
-                # (the side batch's, compiled in phase 1) is not compiled again.
-                ahead = _compile_on_a_thread(trainer.iteration.lower(learner))
+                ahead = trainer.compile_iteration(learner)
                 extra["seconds"]["compile_iteration"] = time.time() - t0  # the wait for the rest is added below
             t0 = time.time()
             k_bc, k_pre = jax.random.split(jax.random.fold_in(jax.random.key(config.seed), 1))

@@ -90,13 +90,14 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
                       "stage_seconds": round(_stage_total(modes_run, active_run) - before, 2)}
         return write_stages(out, preset, modes_run, active_run, status, active_config.scene, [*invocations, invocation])
 
-    prepared = []
+    prepared = None
 
     def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling beside the CNNs
+        nonlocal prepared
         up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
         fresh = not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
         if compile_ahead and not up and fresh:
-            prepared.append(active.prepare(active_config, env=env, impl=impl))
+            prepared = active.prepare(active_config, env=env, impl=impl)
 
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,
                           data_root=data_root, quiet=quiet, scene=active_config.scene, after_generation=prepare)
@@ -106,7 +107,7 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     if _finished(active_run, active_config):
         return stages("finished")  # nothing left to run
     summary = active.train(active_run, active_config, env=env, impl=impl, resume=True, quiet=quiet,
-                           time_limit=left, compile_ahead=compile_ahead, prepared=next(iter(prepared), None))
+                           time_limit=left, compile_ahead=compile_ahead, prepared=prepared)
     return stages(summary["status"])
 
 
