@@ -75,33 +75,42 @@ each then, one after another: 21.2 s of the 35.0 s of builds on the 2-core CPU (
 alone); the rest are kernels made by factories at that call."""
 
 
-def build_warp_modules(bending_solver: str | None = None, workers: int | None = None) -> float:
-    """Builds (or loads from Warp's kernel cache) `WARP_STEP_MODULES`, and implicit bending's
-    Warp kernel for `bending_solver` ("warp" or "warp_fused"; others have none), on the devices JAX
-    computes on, in `workers` threads (default one per CPU core: Warp's compilers run outside the
-    GIL), so that the first step does not build them one after another. Returns the seconds it
-    took. On the 2-core CPU, from an empty Warp cache (implicit_2ms_warp_fused, 2 envs): this 14.5 s
-    and the first step 30.8 s, against a first step of 49.3 s without it (README)."""
+def build_warp_modules(bending_solver: str | None = None, workers: int | None = None,
+                       model: mujoco.MjModel | None = None, contacts: int = 1, constraints: int = 1) -> float:
+    """Builds (or loads from Warp's kernel cache) `WARP_STEP_MODULES`, implicit bending's Warp
+    kernel for `bending_solver` ("warp" or "warp_fused"; others have none) and, given `model`,
+    every module its MuJoCo Warp step launches (`_warp_walk.step_modules`, with `contacts` and
+    `constraints` per world: the kernels MuJoCo Warp's factories make at the first step), on the
+    devices JAX computes on, in `workers` threads (default one per CPU core: Warp's compilers run
+    outside the GIL), so that the first step does not build them one after another. Returns the
+    seconds it took. On the 2-core CPU, from an empty Warp cache (implicit_2ms_warp_fused, 2 envs,
+    without `model`): this 14.5 s and the first step 30.8 s, against a first step of 49.3 s
+    without it (README)."""
     import warp as wp
     from warp._src.context import user_modules
 
-    from mjx_dlo import _warp_rod
+    from mjx_dlo import _warp_rod, _warp_walk
 
     t0 = time.perf_counter()
     wp.init()
     devices = list(dict.fromkeys("cpu" if d.platform == "cpu" else f"cuda:{d.local_hardware_id}"
                                  for d in jax.local_devices()))
-    workers = workers or os.cpu_count() or 1
-    modules = [user_modules[name] for name in WARP_STEP_MODULES if name in user_modules]
-    with ThreadPoolExecutor(max_workers=2) as pool:  # MuJoCo Warp's modules beside the bending kernel
-        jobs = [pool.submit(wp.force_load, device=devices, modules=modules, max_workers=workers)]
-        factory = {"warp": _warp_rod._solver, "warp_fused": _warp_rod._fused}.get(bending_solver)
-        if factory is not None:
-            kernel = factory()
-            jobs.append(pool.submit(wp.force_load, device=devices, modules=[kernel.kernel.module],
-                                    block_dim=kernel.block_dim, max_workers=1))
-        for job in jobs:
-            job.result()
+    walked = _warp_walk.step_modules(model, devices[0], contacts, constraints) if model is not None else []
+    names = {module.name for module, _ in walked}
+    # One job per module and block size, longest first: the modules defined at import (smooth,
+    # passive, derivative and forward 7.5-8.5 s each on one H100's host), the bending kernel
+    # (5.5 s), then the factories' (mostly under 1 s; one 7.3 s).
+    jobs = [(user_modules[name], None) for name in WARP_STEP_MODULES if name in user_modules and name not in names]
+    jobs += [job for job in walked if job[0].name in user_modules and job[0].name.startswith("mujoco.")]
+    factory = {"warp": _warp_rod._solver, "warp_fused": _warp_rod._fused}.get(bending_solver)
+    if factory is not None:
+        kernel = factory()
+        jobs.append((kernel.kernel.module, kernel.block_dim))
+    jobs += [job for job in walked if job not in jobs]
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        for done in [pool.submit(wp.force_load, device=devices, modules=[module], block_dim=size, max_workers=0)
+                     for module, size in jobs]:
+            done.result()
     return time.perf_counter() - t0
 
 
@@ -149,7 +158,8 @@ class Simulator:
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
         if self.impl == "warp":
             implicit = scene.bending_integration == "implicit"
-            build_warp_modules(scene.bending_solver if implicit else None)
+            build_warp_modules(scene.bending_solver if implicit else None, model=self.mj_model,
+                               contacts=self.contacts_per_world(), constraints=extra["njmax"])
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
         self.rest_lengths = jnp.full(cable.segments, cable.segment_length)
         self.vertex_masses = jnp.asarray(self.index.vertex_masses(self.mj_model), jnp.float32)

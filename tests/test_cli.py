@@ -122,7 +122,9 @@ def test_the_graph_mode_reaches_mujoco_warp_and_the_bench_line(capsys):
     """`--graph-mode` sets how Warp runs MuJoCo Warp's step in the MJX model the bench steps, and
     its line says which ran; the Simulator refuses an unknown mode; on a CPU the line has no
     device memory (`device_memory` reads a GPU's). And `build_warp_modules` leaves the step no
-    module defined at import to build: every one the step loads is in `WARP_STEP_MODULES`."""
+    module defined at import to build: every one the step loads is in `WARP_STEP_MODULES`; and a
+    warp Simulator leaves its first step nothing at all to build: the modules MuJoCo Warp's
+    factories make at that step were found by walking it (`_warp_walk`) and built beforehand."""
     import warp as wp
     from warp._src.context import user_modules
 
@@ -131,6 +133,8 @@ def test_the_graph_mode_reaches_mujoco_warp_and_the_bench_line(capsys):
     with pytest.raises(ValueError, match="graph mode 'cuda'"):
         Simulator(impl="warp", graph_mode="cuda")
     assert Simulator(impl="warp", graph_mode="none").model.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+    built = {name: set(m.execs) for name, m in user_modules.items()}  # the Simulator's walk and build
+    assert sum(1 for name in built if "__locals__" in name and built[name]) >= 20  # factory-made kernels
     assert build_warp_modules("warp_fused") >= 0
     loaded = {name: set(m.execs) for name, m in user_modules.items()}
     assert all(loaded.get(name) for name in WARP_STEP_MODULES if name in user_modules)
@@ -142,6 +146,10 @@ def test_the_graph_mode_reaches_mujoco_warp_and_the_bench_line(capsys):
     late = [name for name, m in user_modules.items()
             if name in loaded and set(m.execs) != loaded[name] and name.startswith(("mujoco", "mjx_dlo"))]
     assert late == [], f"the step built {late}: add them to WARP_STEP_MODULES"
+    # (MJX defines mujoco.mjx.warp.ffi's kernels at its first call: 79 ms to build on one H100)
+    unwalked = [name for name, m in user_modules.items()
+                if set(m.execs) != loaded.get(name, set()) and name != "mujoco.mjx.warp.ffi"]
+    assert unwalked == [], f"the step built {unwalked}, which the walk missed"
 
 
 def test_bench_training_runs_each_exploration_width(monkeypatch):
