@@ -14,8 +14,8 @@ no kernel runs to set the condition. Kernels launched over zero threads are not 
 launch of them loads nothing), and a generic kernel is recorded as the overload its arguments pick,
 as a launch would. `wp.get_suggested_block_size`, which loads its kernel's module at the module's
 own block size to ask the driver, is recorded at that size. While the walk runs those four Warp
-functions are replaced process-wide, so it holds a lock and other threads must not launch Warp
-kernels meanwhile (Simulators are built before their steps run).
+functions are replaced for the walking thread only: another thread's launches (a running step's)
+go to Warp as ever. One walk runs at a time.
 """
 
 from __future__ import annotations
@@ -66,16 +66,24 @@ def step_modules(mj_model: mujoco.MjModel, device, contacts: int, constraints: i
         if callable(while_body):
             while_body(**kwargs)
 
-    replaced = {"launch": launch, "get_suggested_block_size": suggested_block_size,
-                "capture_if": capture_if, "capture_while": capture_while}
+    recorders = {"launch": launch, "get_suggested_block_size": suggested_block_size,
+                 "capture_if": capture_if, "capture_while": capture_while}
+    walker = threading.get_ident()
+
+    def only_here(name, real):
+        # Other threads (an XLA program's Warp calls, say) keep the real function.
+        def fn(*args, **kwargs):
+            return (recorders[name] if threading.get_ident() == walker else real)(*args, **kwargs)
+        return fn
+
     with _WALK_LOCK, wp.ScopedDevice(device):
         model = mjwarp.put_model(mj_model)
         data = mjwarp.make_data(mj_model, nworld=1, naconmax=contacts, njmax=constraints)
-        saved = {name: (getattr(wp, name), getattr(context, name)) for name in replaced}
+        saved = {name: (getattr(wp, name), getattr(context, name)) for name in recorders}
         try:
-            for name, fn in replaced.items():
-                setattr(wp, name, fn)
-                setattr(context, name, fn)  # wp.launch_tiled calls context.launch
+            for name, (public, private) in saved.items():
+                setattr(wp, name, only_here(name, public))
+                setattr(context, name, only_here(name, private))  # wp.launch_tiled calls context.launch
             mjwarp.step(model, data)
         finally:
             for name, (public, private) in saved.items():

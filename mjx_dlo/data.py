@@ -244,7 +244,8 @@ def _mjx(impl: str, envs: int, scene: str = DEFAULT_SCENE):
     if (impl, envs, scene) not in _SIMULATORS:
         from mjx_dlo.sim import Simulator
 
-        _SIMULATORS[(impl, envs, scene)] = Simulator(impl=impl, nworld=envs, scene=SCENES[scene])
+        # Only `rollout` runs this Simulator, so Warp's modules may build while its step compiles.
+        _SIMULATORS[(impl, envs, scene)] = Simulator(impl=impl, nworld=envs, scene=SCENES[scene], build_ahead=True)
     return _SIMULATORS[(impl, envs, scene)]
 
 

@@ -127,7 +127,7 @@ class Simulator:
     def __init__(self, impl: str = "auto", cable: Cable = CABLE, scene: Scene = SCENE,
                  panda: Panda = PANDA, probe: Probe = PROBE, nworld: int | None = None,
                  njmax: int | None = None, factorization: str = FACTORIZATIONS[0],
-                 graph_mode: str | None = None):
+                 graph_mode: str | None = None, build_ahead: bool = False):
         """`njmax`: MuJoCo Warp's constraint rows per world (default `constraints_per_world`);
         a bound below an episode's rows drops constraints, so it is a benchmark's knob.
         `factorization` (warp only): how MuJoCo Warp's Newton solver factorizes its Hessian,
@@ -136,7 +136,11 @@ class Simulator:
         is set for the whole process, so the last Simulator built decides.
         `graph_mode` (warp only): how Warp runs MuJoCo Warp's step inside the XLA program, one of
         `GRAPH_MODES` (default MJX's: "warp" on a GPU, "jax" on a CPU); the same physics, other
-        memory and launch costs."""
+        memory and launch costs.
+        `build_ahead` (warp only): Warp's modules build on a host thread (`build_warp_modules`)
+        instead of here: `rollout` compiles its step meanwhile and runs it once they are built,
+        and `batched`'s functions wait for them first (`warp_ready`). Functions of this Simulator
+        traced into another program must not run before `warp_ready()`."""
         if factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization {factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         if graph_mode is not None and graph_mode not in GRAPH_MODES:
@@ -156,10 +160,19 @@ class Simulator:
             # MuJoCo Warp allocates contacts for all worlds at once.
             extra = dict(naconmax=(nworld or 1) * self.contacts_per_world(), njmax=njmax or self.constraints_per_world())
         self._data0 = mjx.make_data(self.mj_model, impl=self.impl, **extra)
+        self._warp_build = None
+        self._steps: dict[int, Any] = {}  # rollout's compiled step per batch size
         if self.impl == "warp":
             implicit = scene.bending_integration == "implicit"
-            build_warp_modules(scene.bending_solver if implicit else None, model=self.mj_model,
-                               contacts=self.contacts_per_world(), constraints=extra["njmax"])
+            build = functools.partial(build_warp_modules, scene.bending_solver if implicit else None,
+                                      model=self.mj_model, contacts=self.contacts_per_world(),
+                                      constraints=extra["njmax"])
+            if build_ahead:
+                thread = ThreadPoolExecutor(max_workers=1)
+                self._warp_build = thread.submit(build)
+                thread.shutdown(wait=False)  # its thread ends with the build
+            else:
+                build()
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
         self.rest_lengths = jnp.full(cable.segments, cable.segment_length)
         self.vertex_masses = jnp.asarray(self.index.vertex_masses(self.mj_model), jnp.float32)
@@ -269,8 +282,29 @@ class Simulator:
     def observe(self, state: SimState) -> tuple[jax.Array, jax.Array]:
         return self.features(state), self.proprio(state)
 
+    def warp_ready(self) -> None:
+        """Returns once Warp's modules are built (at once without `build_ahead`); raises the
+        build's error."""
+        if self._warp_build is not None:
+            self._warp_build.result()
+
     @functools.cached_property
     def batched(self):
+        """`_jitted`'s functions; with `build_ahead`, each waits for Warp's modules first."""
+        if self._warp_build is None:
+            return self._jitted
+
+        def after_build(fn):
+            @functools.wraps(fn)
+            def call(*args):
+                self.warp_ready()
+                return fn(*args)
+            return call
+
+        return {name: after_build(fn) for name, fn in self._jitted.items()}
+
+    @functools.cached_property
+    def _jitted(self):
         """vmapped, jitted init / step / mark_rest / observe, compiled once per batch size.
 
         Episodes are stepped from the host, one jitted control step at a time: on XLA:CPU a
@@ -295,13 +329,15 @@ class Simulator:
         tracked nodes' t = 0 positions nodes0 (B, 25, 3); record k
         is taken at t_k, action k is issued right after it (the last one starts no interval).
         """
-        f = self.batched
+        f = self._jitted
         stiffness = jnp.asarray(stiffness, jnp.float32)
         batch = stiffness.shape[0]
         actions = jnp.asarray(actions, jnp.float32)
         each = actions.ndim == 3
-        state = (f["init_each"] if each else f["init"])(stiffness, q0, tcp0, pinned)
-        state = f["mark_rest"](f["step"](state, jnp.zeros((batch, 4))))
+        state = (f["init_each"] if each else f["init"])(stiffness, q0, tcp0, pinned)  # no Warp kernel in it
+        step = self._compiled_step(state)  # while Warp's modules build (`build_ahead`)
+        self.warp_ready()
+        state = f["mark_rest"](step(state, jnp.zeros((batch, 4))))
         actions = actions if each else jnp.broadcast_to(actions, (batch, *actions.shape))
         feats, props = [], []
         for k in range(actions.shape[1]):
@@ -309,13 +345,20 @@ class Simulator:
             feats.append(feat)
             props.append(prop)
             if k + 1 < actions.shape[1]:
-                state = f["step"](state, actions[:, k])
+                state = step(state, actions[:, k])
         return {
             "nodes0": np.asarray(state.rest),
             "features": np.stack(feats, axis=1),
             "state": np.stack(props, axis=1),
             "action": np.asarray(actions).copy(),
         }
+
+    def _compiled_step(self, state: SimState):
+        """`_jitted["step"]` compiled ahead for `state`'s batch, once per batch size."""
+        batch = state.stiffness.shape[0]
+        if batch not in self._steps:
+            self._steps[batch] = self._jitted["step"].lower(state, jnp.zeros((batch, 4))).compile()
+        return self._steps[batch]
 
     def run(self, mode_number: int, stiffness) -> dict[str, np.ndarray]:
         """A batch of scripted episodes of one mode, one per stiffness (B,) [Pa].
