@@ -1,6 +1,7 @@
 """mjx_dlo._warp_walk: walking a step records its launches without running them, takes every
 branch on device values, and leaves other threads' launches to Warp (Warp's CPU device; the walk
-of the scene's real step is checked in test_cli's graph-mode test)."""
+of the scene's real step is checked in test_cli's graph-mode test); and a Simulator that builds
+Warp's modules on a thread (`build_ahead`) compiles its step meanwhile and runs the same episodes."""
 
 from __future__ import annotations
 
@@ -12,24 +13,16 @@ import pytest
 wp = pytest.importorskip("warp")
 
 
-@wp.kernel(module="unique")
-def _walked(out: wp.array(dtype=wp.float32)):
-    out[wp.tid()] = 1.0
+def _writer(value: float):
+    """A kernel in a module of its own that writes `value` everywhere."""
+    @wp.kernel(module="unique")
+    def write(out: wp.array(dtype=wp.float32)):
+        out[wp.tid()] = value
+
+    return write
 
 
-@wp.kernel(module="unique")
-def _in_loop(out: wp.array(dtype=wp.float32)):
-    out[wp.tid()] = 3.0
-
-
-@wp.kernel(module="unique")
-def _never(out: wp.array(dtype=wp.float32)):
-    out[wp.tid()] = 4.0
-
-
-@wp.kernel(module="unique")
-def _elsewhere(out: wp.array(dtype=wp.float32)):
-    out[wp.tid()] = 2.0
+_walked, _in_loop, _never, _elsewhere = (_writer(v) for v in (1.0, 3.0, 4.0, 2.0))
 
 
 def test_the_walk_records_its_launches_and_leaves_other_threads_alone(monkeypatch):
