@@ -96,17 +96,19 @@ def build_warp_modules(bending_solver: str | None = None, workers: int | None = 
     devices = list(dict.fromkeys("cpu" if d.platform == "cpu" else f"cuda:{d.local_hardware_id}"
                                  for d in jax.local_devices()))
     walked = _warp_walk.step_modules(model, devices[0], contacts, constraints) if model is not None else []
-    names = {module.name for module, _ in walked}
-    # One job per module and block size, longest first: the modules defined at import (smooth,
-    # passive, derivative and forward 7.5-8.5 s each on one H100's host), the bending kernel
-    # (5.5 s), then the factories' (mostly under 1 s; one 7.3 s).
-    jobs = [(user_modules[name], None) for name in WARP_STEP_MODULES if name in user_modules and name not in names]
-    jobs += [job for job in walked if job[0].name in user_modules and job[0].name.startswith("mujoco.")]
+    walked_names = {module.name for module, _ in walked}
+    jobs = [(user_modules[name], None) for name in WARP_STEP_MODULES if name in user_modules and name not in walked_names]
+    jobs += walked
     factory = {"warp": _warp_rod._solver, "warp_fused": _warp_rod._fused}.get(bending_solver)
+    bending = None
     if factory is not None:
         kernel = factory()
-        jobs.append((kernel.kernel.module, kernel.block_dim))
-    jobs += [job for job in walked if job not in jobs]
+        bending = kernel.kernel.module
+        jobs.append((bending, kernel.block_dim))
+    # One job per module and block size, longest first (a stable sort): the modules defined at
+    # import (smooth, passive, derivative and forward 7.5-8.5 s each on one H100's host), the
+    # bending kernel (5.5 s), then the factories' (mostly under 1 s; one 7.3 s).
+    jobs.sort(key=lambda job: 0 if job[0].name in WARP_STEP_MODULES else 1 if job[0] is bending else 2)
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         for done in [pool.submit(wp.force_load, device=devices, modules=[module], block_dim=size, max_workers=0)
                      for module, size in jobs]:
