@@ -13,8 +13,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -28,10 +30,11 @@ from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_na
 def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl: str = "auto", envs: int = 256,
                   data_root: str | None = None, data_seed: int = 0, sizes: tuple[int, ...] = (),
                   quiet: bool = False, overwrite: bool = False, modes: tuple[probes.ModeSpec, ...] = MODES,
-                  scene: str = DEFAULT_SCENE, after_generation: Callable[[], None] | None = None) -> dict:
+                  scene: str = DEFAULT_SCENE, beside_generation: Beside | None = None) -> dict:
     """Modes 1-3 and any designed probe (`probes.Mode`; keyed "designed" in the outputs), their
-    episodes run in `scene` (one of `config.SCENES`). `after_generation` is called once the
-    datasets exist, before the CNNs train (the preset starts its RL stage's compiles there)."""
+    episodes run in `scene` (one of `config.SCENES`). `beside_generation`'s work (the preset's
+    RL stage being built) starts once the generation's physics runs on the device, or after
+    the generation where no simulated batch ran, and has ended before the CNNs train."""
     impl = datasets.resolve_generation_impl(impl)
     named_scene(scene, DataError)
     by_key = {m if isinstance(m, int) else probes.mode(m).label: m for m in modes}
@@ -75,6 +78,7 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     modes = tuple(by_key)  # from here on: 1, 2, 3 or "designed"
     data_dirs = {m: os.path.join(data_root, f"mode{m}") for m in modes}
     gens = {m: datasets.Generation.of(by_key[m], seed=data_seed, impl=impl, scene=scene) for m in modes}
+    beside = beside_generation or Beside(None)
     if impl == "native" or len(modes) == 1:
         for m in modes:
             t0 = time.perf_counter()
@@ -83,13 +87,12 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
             timings[f"rejected_mode{m}"] = meta["rejected"]
     else:
         t0 = time.perf_counter()
-        metas = datasets.generate_together([(data_dirs[m], gens[m]) for m in modes], episodes, envs=envs, quiet=quiet)
+        metas = datasets.generate_together([(data_dirs[m], gens[m]) for m in modes], episodes, envs=envs, quiet=quiet,
+                                           started=beside.start)
         clock("generate_modes_s", t0)
         for m, meta in zip(modes, metas, strict=True):
             timings[f"rejected_mode{m}"] = meta["rejected"]
-
-    if after_generation is not None:
-        after_generation()
+    beside.finish()
 
     # 2. One estimator per mode; all share one compiled training loop (same shapes).
     trainer = supervised.Trainer(config)
@@ -123,6 +126,42 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
         for m in modes:  # the whole training split closes each curve
             curves[m].append((results[m]["n_train"], results[m]["test_mae"]))
     return write_summary(out, results, errors, curves, episodes, impl, timings)
+
+
+class Beside:
+    """Runs `work` once: on a host thread from `start()` (called while the device is busy with
+    other work), or in `finish()` where nothing started it (or where `threaded` is False).
+    `finish` waits for it and raises its error. No `work`: both do nothing."""
+
+    def __init__(self, work: Callable[[], None] | None, threaded: bool = True):
+        self.work, self.threaded = work, threaded
+        self._future: Future | None = None
+
+    def start(self) -> None:
+        if self.work is None or not self.threaded or self._future is not None:
+            return
+        work = self.work
+        # The device's work may call back into Python (MJX's Warp step does, through FFI), and
+        # a callback waits for the GIL that `work`'s tracing holds, by default up to 5 ms.
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(interval, 5e-4))
+
+        def run() -> None:
+            try:
+                work()
+            finally:
+                sys.setswitchinterval(interval)
+
+        pool = ThreadPoolExecutor(max_workers=1)
+        self._future = pool.submit(run)
+        pool.shutdown(wait=False)  # its thread ends with `work`
+
+    def finish(self) -> None:
+        work, self.work = self.work, None
+        if self._future is not None:
+            self._future.result()
+        elif work is not None:
+            work()
 
 
 def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict:

@@ -211,18 +211,21 @@ Rollouts = Callable[[list[np.ndarray]], list[dict[str, np.ndarray]]]
 """A batch of stiffnesses (B,) [Pa] per mode -> that mode's `Rollout` output, in order."""
 
 
-def simulator_rollouts(modes: list[probes.ModeSpec], impl: str, envs: int, scene: str = DEFAULT_SCENE) -> Rollouts:
+def simulator_rollouts(modes: list[probes.ModeSpec], impl: str, envs: int, scene: str = DEFAULT_SCENE,
+                       started: Callable[[], None] | None = None) -> Rollouts:
     """The scripted episodes of several modes in one simulated batch of len(modes) x `envs`
     episodes, each under its own mode's plan (`Simulator.rollout`'s plan per episode); MJX
-    only (impl "jax" or "warp")."""
+    only (impl "jax" or "warp"). `started` is called once, when the first batch's steps run
+    on the device (`Simulator.rollout`'s)."""
     plans = [probes.plan(mode, scene=SCENES[scene]) for mode in modes]
     each = {k: np.concatenate([np.broadcast_to(p[k], (envs, *np.shape(p[k]))) for p in plans]) for k in plans[0]}
     sim = _mjx(impl, envs * len(modes), scene)
+    pending = [started] if started is not None else []
 
     def run(stiffness: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
         if [len(s) for s in stiffness] != [envs] * len(modes):
             raise ValueError(f"expected {len(modes)} batches of {envs} stiffnesses")
-        out = sim.rollout(np.concatenate(stiffness), **each)
+        out = sim.rollout(np.concatenate(stiffness), **each, started=pending.pop() if pending else None)
         return [{k: np.asarray(out[k])[i * envs:(i + 1) * envs] for k in ROLLOUT_ARRAYS}
                 for i in range(len(modes))]
 
@@ -466,7 +469,8 @@ def generate(out: str, gen: Generation, episodes: int, envs: int = 256, overwrit
 
 
 def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: int = 256, overwrite: bool = False,
-                      quiet: bool = False, rollout: Rollouts | None = None) -> list[dict]:
+                      quiet: bool = False, rollout: Rollouts | None = None,
+                      started: Callable[[], None] | None = None) -> list[dict]:
     """`generate` for several datasets (out, gen) at once: each batch runs `envs` episodes of
     every one of them in one simulated batch of len(jobs) x envs, so a GPU simulates them at a
     larger batch's rate. Every dataset holds the episodes `generate` gives it at a batch of
@@ -475,6 +479,8 @@ def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: i
     impl and scene (not "native", whose C engine runs episode by episode). A batch's wall time
     is split evenly among the datasets still being generated; one already complete rides along
     at the compiled batch size and keeps nothing. `rollout` replaces the simulator (tests).
+    `started` is called once, when the simulator's first batch runs on the device (never when
+    every dataset is complete already, or with `rollout`, which says nothing of its device).
     Returns each dataset's final meta.json content, in order."""
     if episodes < 1 or envs < 1:
         raise DataError("episodes and envs must be positive")
@@ -489,7 +495,7 @@ def generate_together(jobs: list[tuple[str, Generation]], episodes: int, envs: i
     bar = Progress(total, "episodes", f"modes {labels} ", done=sum(min(b.valid, b.episodes) for b in builds),
                    quiet=quiet)
     if not all(b.done for b in builds) and rollout is None:
-        rollout = simulator_rollouts([g.probe_mode for g in gens], gens[0].impl, envs, gens[0].scene)
+        rollout = simulator_rollouts([g.probe_mode for g in gens], gens[0].impl, envs, gens[0].scene, started)
     return _run(builds, envs, rollout, bar)
 
 

@@ -64,7 +64,7 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
               data_root: str | None = None, env=None, compile_ahead: bool = True,
-              started: float | None = None) -> dict:
+              started: float | None = None, prepare_during_generation: bool = True) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
@@ -72,7 +72,10 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     replaces the active-perception environment (tests); `data_root` is where the datasets are
     kept (default `out/modes/data`); `compile_ahead` is `active.train`'s. `started` (a
     `time.time()`) is when this invocation began, for its wall time (default: now; train.py
-    passes its process's start, before the imports).
+    passes its process's start, before the imports). `prepare_during_generation`: a fresh RL
+    stage is built, and its two compiles started, on a host thread while the generation's
+    physics runs (the host idles then); False: after the generation, the compiles beside the
+    CNNs (the forty-sixth session's order). Either way the same numbers.
     """
     from mjx_dlo import active, compare
 
@@ -92,7 +95,7 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
 
     prepared = None
 
-    def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling beside the CNNs
+    def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling
         nonlocal prepared
         up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
         fresh = not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
@@ -100,7 +103,8 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
             prepared = active.prepare(active_config, env=env, impl=impl)
 
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,
-                          data_root=data_root, quiet=quiet, scene=active_config.scene, after_generation=prepare)
+                          data_root=data_root, quiet=quiet, scene=active_config.scene,
+                          beside_generation=compare.Beside(prepare, threaded=prepare_during_generation))
     left = None if time_limit is None else time_limit - (time.time() - started)
     if left is not None and left <= 0:
         return stages("paused")

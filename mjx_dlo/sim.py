@@ -323,9 +323,12 @@ class Simulator:
             "observe": classic_jit(jax.vmap(self.observe)),
         }
 
-    def rollout(self, stiffness, actions, q0, tcp0, pinned) -> dict[str, np.ndarray]:
+    def rollout(self, stiffness, actions, q0, tcp0, pinned,
+                started: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
         """A batch of episodes, one per stiffness (B,) [Pa], all under actions (steps, 4);
         or each under its own plan: actions (B, steps, 4), q0 (B, 7), tcp0 (B, 3), pinned (B,).
+        `started` is called once the batch's steps are compiled, Warp's modules built and the
+        first step dispatched: from there to the return the host mostly waits on the device.
 
         Returns features (B, steps, 75), state (B, steps, 22), action (B, steps, 4) and the
         tracked nodes' t = 0 positions nodes0 (B, 25, 3); record k
@@ -340,6 +343,8 @@ class Simulator:
         step = self._compiled_step(state)  # while Warp's modules build (`build_ahead`)
         self.warp_ready()
         state = f["mark_rest"](step(state, jnp.zeros((batch, 4))))
+        if started is not None:
+            started()
         actions = actions if each else jnp.broadcast_to(actions, (batch, *actions.shape))
         feats, props = [], []
         for k in range(actions.shape[1]):

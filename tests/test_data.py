@@ -339,12 +339,15 @@ def test_datasets_generated_together_share_one_mjx_simulator(tmp_path):
 def test_the_modes_batch_is_each_modes_plan_in_order(monkeypatch):
     """`simulator_rollouts` runs the modes' plans in one per-episode-plan rollout of
     len(modes) x envs and hands each mode back its own rows: a stand-in simulator whose
-    features carry the stiffness and the plan shows which episode ran which plan."""
+    features carry the stiffness and the plan shows which episode ran which plan; the first
+    batch alone hands on `started`."""
     from mjx_dlo import probes
 
     class Recorder:
-        def rollout(self, stiffness, actions, q0, tcp0, pinned):
+        def rollout(self, stiffness, actions, q0, tcp0, pinned, started=None):
             self.batch = len(stiffness)
+            if started is not None:
+                started()
             assert actions.ndim == 3 and q0.shape == (len(stiffness), 7)
             features = np.broadcast_to((stiffness + actions.sum((1, 2)) + 10 * pinned)[:, None, None],
                                        (len(stiffness), actions.shape[1], 75))
@@ -354,10 +357,13 @@ def test_the_modes_batch_is_each_modes_plan_in_order(monkeypatch):
     sim = Recorder()
     monkeypatch.setattr(data, "_mjx", lambda impl, envs, scene: sim)
     modes = (3, 1, 2)
-    run = data.simulator_rollouts(list(modes), "jax", 4, DEFAULT_SCENE)
+    calls = []
+    run = data.simulator_rollouts(list(modes), "jax", 4, DEFAULT_SCENE, started=lambda: calls.append(1))
     stiffness = [np.full(4, 1e4 * (i + 1)) for i in range(3)]
     out = run(stiffness)
-    assert sim.batch == 12 and len(out) == 3
+    assert sim.batch == 12 and len(out) == 3 and calls == [1]
+    run(stiffness)
+    assert calls == [1]
     for m, s, got in zip(modes, stiffness, out):
         plan = probes.plan(m)
         want = s + plan["actions"].sum() + 10 * plan["pinned"]

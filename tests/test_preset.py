@@ -12,12 +12,13 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 
 import train as train_cli
-from mjx_dlo import active, preset, supervised
+from mjx_dlo import active, compare, preset, supervised
 from mjx_dlo.errors import InputError
 from test_active import CONFIG as ACTIVE_CONFIG
 from test_active import _env
@@ -30,12 +31,20 @@ TINY = preset.Preset("tiny", mode_episodes=60, active_episodes=ACTIVE_CONFIG.epi
 def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     out = str(tmp_path / "paper")
     root = os.path.dirname(synthetic_data[1])
-    spy = []
-    train = active.train
+    spy, prepared_on = [], []
+    train, prepare, generate = active.train, active.prepare, compare.datasets.generate_together
 
     def counted(*args, **kwargs):
         spy.append(kwargs.get("time_limit"))
         return train(*args, **kwargs)
+
+    def prepare_here(*args, **kwargs):  # where, and under which GIL switch interval
+        prepared_on.append((threading.current_thread() is threading.main_thread(), sys.getswitchinterval()))
+        return prepare(*args, **kwargs)
+
+    def generate_started(*args, started=None, **kwargs):  # the datasets exist: their simulator's first batch stood in
+        started()
+        return generate(*args, **kwargs)
     run = lambda limit: preset.run_paper(out, TINY, MODES_CONFIG, ACTIVE_CONFIG, impl="jax", time_limit=limit,  # noqa: E731
                                          quiet=True, data_root=root, env=_env())
     # A call whose time is up after the mode comparison stops before the RL stage, and says so.
@@ -45,11 +54,15 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
     # MJX runs the three modes' episodes in one batch: one generation stage.
     assert [s["stage"] for s in first["stages"]] == ["generate_modes", "train_mode1", "train_mode2", "train_mode3"]
     assert set(first["modes"]) == {"1", "2", "3"} and first["modes"]["2"]["paper_mae"] == 0.0049
-    # The next call reuses the finished stage and runs the rest.
+    # The next call reuses the finished stage and runs the rest, the RL stage built on a host
+    # thread from when the generation's physics runs (here, a stand-in for it).
+    interval = sys.getswitchinterval()
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(active, "train", counted)
+        mp.setattr(active, "prepare", prepare_here)
+        mp.setattr(compare.datasets, "generate_together", generate_started)
         done = run(None)
-    assert spy == [None]
+    assert spy == [None] and prepared_on == [(False, min(interval, 5e-4))] and sys.getswitchinterval() == interval
     assert done["status"] == "finished" and done["active"]["episodes"] == ACTIVE_CONFIG.episodes
     assert done["modes"] == first["modes"]
     names = [s["stage"] for s in done["stages"]]
@@ -88,6 +101,47 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
                          quiet=True, data_root=root, env=_env())
 
 
+def test_beside_runs_its_work_once_on_a_thread_when_started_else_when_finished():
+    """`compare.Beside`: `start` runs the work on another thread, with a short GIL switch
+    interval until it ends; `finish` waits for it and raises its error; unstarted (or not
+    threaded), the work runs in `finish`, on the caller's thread; never twice."""
+    interval, ran, release = sys.getswitchinterval(), [], threading.Event()
+
+    def work():
+        assert release.wait(timeout=60)
+        ran.append((threading.current_thread() is threading.main_thread(), sys.getswitchinterval()))
+
+    beside = compare.Beside(work)
+    beside.start()
+    beside.start()
+    assert ran == [] and sys.getswitchinterval() == min(interval, 5e-4)  # running, not done
+    release.set()
+    beside.finish()
+    beside.start()
+    beside.finish()
+    assert ran == [(False, min(interval, 5e-4))] and sys.getswitchinterval() == interval
+    for threaded, start in ((True, False), (False, True)):
+        ran.clear()
+        beside = compare.Beside(work, threaded=threaded)
+        if start:
+            beside.start()
+        assert ran == []
+        beside.finish()
+        beside.finish()
+        assert ran == [(True, interval)]
+
+    def fails():
+        raise RuntimeError("the RL stage could not be built")
+
+    beside = compare.Beside(fails)
+    beside.start()
+    with pytest.raises(RuntimeError, match="could not be built"):
+        beside.finish()
+    assert sys.getswitchinterval() == interval
+    compare.Beside(None).start()
+    compare.Beside(None).finish()
+
+
 def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert train_cli.main(["--preset", "paper", "--episodes", "5"]) == 2
     assert capsys.readouterr().err.strip().startswith("error: --preset paper fixes")
@@ -98,6 +152,8 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert train_cli.main(["--task", "active", "--generation-envs", "512"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--generation-envs is the preset's" in err
+    assert train_cli.main(["--task", "active", "--prepare-after-generation"]) == 2
+    assert capsys.readouterr().err == "error: --prepare-after-generation orders the preset's stages; it needs --preset\n"
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
 
