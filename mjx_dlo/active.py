@@ -49,6 +49,7 @@ from models.policy import make_ppo_networks
 from models.trajectory import TrajectoryEstimator
 from mjx_dlo import data as datasets
 from mjx_dlo import ppo, replay, rewards
+from mjx_dlo._threads import on_a_thread
 from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import DEFAULT_SCENE, SCENES, named_scene
 from mjx_dlo.supervised import _read_json, _write_json
@@ -878,11 +879,7 @@ def train(out: str, config: ActiveConfig, env=None, impl: str = "auto", resume: 
 def _compile_on_a_thread(lowered) -> concurrent.futures.Future:
     """`lowered.compile()` on a host thread of its own: XLA compiles with the GIL released, so
     the caller's thread meanwhile dispatches device work (phases 1-2) and waits on it."""
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
-    try:
-        return pool.submit(lowered.compile)
-    finally:
-        pool.shutdown(wait=False)  # the thread ends with its one job
+    return on_a_thread(lowered.compile, "compile")
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:

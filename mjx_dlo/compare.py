@@ -16,12 +16,13 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 
 import numpy as np
 
 from mjx_dlo import data as datasets
 from mjx_dlo import probes, supervised
+from mjx_dlo._threads import on_a_thread
 from mjx_dlo.config import DEFAULT_SCENE, MODES, named_scene
 from mjx_dlo.errors import DataError, RunError
 from mjx_dlo.figures import PAPER_MAE, learning_curves, mode_comparison, mode_name
@@ -152,9 +153,7 @@ class Beside:
             finally:
                 sys.setswitchinterval(interval)
 
-        pool = ThreadPoolExecutor(max_workers=1)
-        self._future = pool.submit(run)
-        pool.shutdown(wait=False)  # its thread ends with `work`
+        self._future = on_a_thread(run, "beside")
 
     def finish(self) -> None:
         work, self.work = self.work, None

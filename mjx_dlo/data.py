@@ -220,12 +220,13 @@ def simulator_rollouts(modes: list[probes.ModeSpec], impl: str, envs: int, scene
     plans = [probes.plan(mode, scene=SCENES[scene]) for mode in modes]
     each = {k: np.concatenate([np.broadcast_to(p[k], (envs, *np.shape(p[k]))) for p in plans]) for k in plans[0]}
     sim = _mjx(impl, envs * len(modes), scene)
-    pending = [started] if started is not None else []
 
     def run(stiffness: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        nonlocal started
         if [len(s) for s in stiffness] != [envs] * len(modes):
             raise ValueError(f"expected {len(modes)} batches of {envs} stiffnesses")
-        out = sim.rollout(np.concatenate(stiffness), **each, started=pending.pop() if pending else None)
+        out = sim.rollout(np.concatenate(stiffness), **each, started=started)
+        started = None  # the first batch's alone
         return [{k: np.asarray(out[k])[i * envs:(i + 1) * envs] for k in ROLLOUT_ARRAYS}
                 for i in range(len(modes))]
 

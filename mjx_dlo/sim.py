@@ -33,6 +33,7 @@ from flax import struct
 from mujoco import mjx
 
 from mjx_dlo import _mjx_fix, _warp_newton, controller, probes, rod
+from mjx_dlo._threads import on_a_thread
 from mjx_dlo._warp_newton import FACTORIZATIONS
 from mjx_dlo._xla import classic_jit
 from mjx_dlo.config import CABLE, GRAPH_MODES, PANDA, PROBE, SCENE, Cable, Panda, Probe, Scene
@@ -170,9 +171,7 @@ class Simulator:
                                       model=self.mj_model, contacts=self.contacts_per_world(),
                                       constraints=extra["njmax"])
             if build_ahead:
-                thread = ThreadPoolExecutor(max_workers=1)
-                self._warp_build = thread.submit(build)
-                thread.shutdown(wait=False)  # its thread ends with the build
+                self._warp_build = on_a_thread(build, "warp-build")
             else:
                 build()
         self.vertex_pos0 = jnp.asarray(self.mj_model.body_pos[self.index.vertex_bodies])
