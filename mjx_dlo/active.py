@@ -669,12 +669,30 @@ class Prepared:
     """Host time spent building them: setup, compile_iteration, compile_rollout (lowering)."""
 
 
-def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int):
-    """The run's Trainer and a function making the side batch's (once, when first asked)."""
-    env_for = (lambda n: env) if env is not None else (lambda n: make_env(impl, n // len(devices), config.scene))  # noqa: E731
-    trainer = Trainer(env_for(config.envs), config, devices)
-    side_envs = side_batch(config, max(config.bc_episodes, config.pretrain_episodes,
-                                       len(EVAL_POLICIES) * eval_episodes))
+def _batches(config: ActiveConfig, eval_episodes: int) -> tuple[int, int]:
+    """The run's batch of envs and its side batch's (phases 1-2 and the evaluation)."""
+    return config.envs, side_batch(config, max(config.bc_episodes, config.pretrain_episodes,
+                                               len(EVAL_POLICIES) * eval_episodes))
+
+
+def make_envs(config: ActiveConfig, impl: str = "auto", devices=None, eval_episodes: int = 100) -> dict:
+    """A fresh run's environments by batch size, for `prepare(..., envs=)`: building them
+    makes their Simulators' Warp arrays, which must not happen beside Warp's graph captures
+    (`compare.Beside`'s `setup`), while the rest of `prepare` may."""
+    devices = list(devices if devices is not None else jax.devices())
+    return {n: make_env(impl, n // len(devices), config.scene) for n in set(_batches(config, eval_episodes))}
+
+
+def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int, envs: dict | None = None):
+    """The run's Trainer and a function making the side batch's (once, when first asked);
+    `envs` (`make_envs`') are taken where they hold a batch's size, else it is built."""
+    def env_for(n: int):
+        if env is not None:
+            return env
+        built = (envs or {}).get(n)
+        return built if built is not None else make_env(impl, n // len(devices), config.scene)
+    run_envs, side_envs = _batches(config, eval_episodes)
+    trainer = Trainer(env_for(run_envs), config, devices)
 
     @functools.cache
     def side() -> Trainer:
@@ -683,14 +701,16 @@ def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes
     return trainer, side
 
 
-def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100) -> Prepared:
+def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100,
+            envs: dict | None = None) -> Prepared:
     """A fresh run's trainers and learner, with phase 3's step and the side batch's rollout
-    compiling on host threads, for `train(..., prepared=)`: the preset calls it between its
-    generation and its CNNs, so that both compiles run beside the CNNs' training (44 s of small
-    GPU work with the host idle, one H100) instead of in behaviour cloning and after phase 2."""
+    compiling on host threads, for `train(..., prepared=)`: the preset calls it on a host
+    thread while its generation's physics runs, so that both compiles run beside it instead
+    of in behaviour cloning and after phase 2. `envs`: `make_envs`' (built where no Warp graph
+    is being captured); without them, the environments are built here."""
     t0 = time.time()
     devices = list(devices if devices is not None else jax.devices())
-    trainer, side = _trainers(config, env, impl, devices, eval_episodes)
+    trainer, side = _trainers(config, env, impl, devices, eval_episodes, envs)
     side_trainer = side()
     learner = trainer.place(trainer.init(jax.random.key(config.seed)))
     seconds = {"setup": time.time() - t0}

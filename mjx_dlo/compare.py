@@ -80,6 +80,7 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
     data_dirs = {m: os.path.join(data_root, f"mode{m}") for m in modes}
     gens = {m: datasets.Generation.of(by_key[m], seed=data_seed, impl=impl, scene=scene) for m in modes}
     beside = beside_generation or Beside(None)
+    beside.begin()  # its setup beside the generation's compile, before its steps (`Beside`)
     if impl == "native" or len(modes) == 1:
         for m in modes:
             t0 = time.perf_counter()
@@ -132,16 +133,32 @@ def compare_modes(out: str, episodes: int, config: supervised.TrainConfig, impl:
 class Beside:
     """Runs `work` once: on a host thread from `start()` (called while the device is busy with
     other work), or in `finish()` where nothing started it (or where `threaded` is False).
-    `finish` waits for it and raises its error. No `work`: both do nothing."""
+    `finish` waits for it and raises its error. No `work`: both do nothing.
 
-    def __init__(self, work: Callable[[], None] | None, threaded: bool = True):
-        self.work, self.threaded = work, threaded
+    `setup`, where given, runs before `work`, on a host thread from `begin()` (called before the
+    device's work starts, while the host compiles it), and `start` waits for it. It is the part
+    that makes Warp arrays (Simulators): Warp captures each of MuJoCo Warp's FFI calls as a CUDA
+    graph the first times it runs (once per set of buffer addresses, so in the first few steps),
+    with the capturing stream set as the device's stream for every thread, and an array made
+    beside a capture copies into it ("Warp copy error ... invalid argument", one H200)."""
+
+    def __init__(self, work: Callable[[], None] | None, threaded: bool = True,
+                 setup: Callable[[], None] | None = None):
+        self.work, self.threaded, self.setup = work, threaded, setup
+        self._setup: Future | None = None
         self._future: Future | None = None
+
+    def begin(self) -> None:
+        if self.work is None or self.setup is None or not self.threaded or self._setup is not None:
+            return
+        self._setup = on_a_thread(self.setup, "beside-setup")
 
     def start(self) -> None:
         if self.work is None or not self.threaded or self._future is not None:
             return
-        work = self.work
+        if self._setup is not None and self._setup.exception() is not None:  # waits for it
+            return  # `finish` raises its error
+        rest = self._rest()
         # The device's work may call back into Python (MJX's Warp step does, through FFI), and
         # a callback waits for the GIL that `work`'s tracing holds, by default up to 5 ms.
         interval = sys.getswitchinterval()
@@ -149,18 +166,31 @@ class Beside:
 
         def run() -> None:
             try:
-                work()
+                rest()
             finally:
                 sys.setswitchinterval(interval)
 
         self._future = on_a_thread(run, "beside")
 
     def finish(self) -> None:
-        work, self.work = self.work, None
-        if self._future is not None:
+        rest = self._rest() if self._future is None and self.work is not None else None
+        self.work = None  # never twice
+        if rest is not None:
+            rest()
+        elif self._future is not None:
             self._future.result()
-        elif work is not None:
+
+    def _rest(self) -> Callable[[], None]:
+        """What is left to run: `setup` (waited for where `begin` started it), then `work`."""
+        setup, begun, work = self.setup, self._setup, self.work
+
+        def rest() -> None:
+            if begun is not None:
+                begun.result()
+            elif setup is not None:
+                setup()
             work()
+        return rest
 
 
 def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict:

@@ -326,8 +326,9 @@ class Simulator:
                 started: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
         """A batch of episodes, one per stiffness (B,) [Pa], all under actions (steps, 4);
         or each under its own plan: actions (B, steps, 4), q0 (B, 7), tcp0 (B, 3), pinned (B,).
-        `started` is called once the batch's steps are compiled, Warp's modules built and the
-        first step dispatched: from there to the return the host mostly waits on the device.
+        `started` is called once the batch's steps are compiled and Warp's modules built, just
+        before the first step: from there to the return the host mostly waits on the device.
+        Warp arrays must not be made beside the steps (`compare.Beside`'s `setup` says why).
 
         Returns features (B, steps, 75), state (B, steps, 22), action (B, steps, 4) and the
         tracked nodes' t = 0 positions nodes0 (B, 25, 3); record k
@@ -341,9 +342,9 @@ class Simulator:
         state = (f["init_each"] if each else f["init"])(stiffness, q0, tcp0, pinned)  # no Warp kernel in it
         step = self._compiled_step(state)  # while Warp's modules build (`build_ahead`)
         self.warp_ready()
-        state = f["mark_rest"](step(state, jnp.zeros((batch, 4))))
         if started is not None:
             started()
+        state = f["mark_rest"](step(state, jnp.zeros((batch, 4))))
         actions = actions if each else jnp.broadcast_to(actions, (batch, *actions.shape))
         feats, props = [], []
         for k in range(actions.shape[1]):

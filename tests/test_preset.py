@@ -142,6 +142,68 @@ def test_beside_runs_its_work_once_on_a_thread_when_started_else_when_finished()
     compare.Beside(None).finish()
 
 
+def test_beside_runs_its_setup_from_begin_and_its_work_only_after_the_setup():
+    """`compare.Beside(setup=)`: `begin` starts the setup on a host thread; `start` waits for it
+    (the device's steps start after it: its Warp arrays are made before any graph capture)
+    and then starts the work; a setup's error stops the work and comes out of `finish`;
+    without `begin` (or not threaded), `finish` runs setup then work, on the caller's thread."""
+    order, release = [], threading.Event()
+
+    def setup():
+        assert release.wait(timeout=60)
+        order.append(("setup", threading.current_thread() is threading.main_thread()))
+
+    def work():
+        order.append(("work", threading.current_thread() is threading.main_thread()))
+
+    beside = compare.Beside(work, setup=setup)
+    beside.begin()
+    beside.begin()
+    assert order == []  # the setup waits on `release`, on its thread
+    threading.Timer(0.2, release.set).start()
+    beside.start()  # returns only once the setup has ended
+    assert order[0] == ("setup", False)
+    beside.finish()
+    assert order == [("setup", False), ("work", False)]
+    for threaded, begin in ((True, False), (False, True)):
+        order.clear()
+        beside = compare.Beside(work, threaded=threaded, setup=setup)
+        if begin:
+            beside.begin()
+            beside.start()
+        assert order == []
+        beside.finish()
+        beside.finish()
+        assert order == [("setup", True), ("work", True)]
+
+    def fails():
+        raise RuntimeError("no Simulator")
+
+    order.clear()
+    beside = compare.Beside(work, setup=fails)
+    beside.begin()
+    beside.start()
+    with pytest.raises(RuntimeError, match="no Simulator"):
+        beside.finish()
+    assert order == []
+
+
+def test_prepared_environments_are_the_ones_the_trainers_take(monkeypatch):
+    """`active.make_envs` builds one environment per batch size (the run's, the side batch's)
+    and `prepare(..., envs=)` takes them: nothing is built beside the generation's steps."""
+    built, taken = [], []
+    monkeypatch.setattr(active, "make_env", lambda impl, n, scene: built.append(n) or f"env{n}")
+    monkeypatch.setattr(active, "Trainer", lambda env, config, devices: taken.append(env) or env)
+    envs = active.make_envs(ACTIVE_CONFIG, "jax", devices=["device"], eval_episodes=4)
+    run, side = active._batches(ACTIVE_CONFIG, 4)
+    assert sorted(envs) == sorted({run, side}) and sorted(built) == sorted(envs)
+    trainer, side_trainer = active._trainers(ACTIVE_CONFIG, None, "jax", ["device"], 4, envs)
+    assert side_trainer() == f"env{side}" and taken == [f"env{run}", f"env{side}"]
+    assert len(built) == len(envs)  # none more
+    active._trainers(ACTIVE_CONFIG, None, "jax", ["device"], 4)[1]()
+    assert len(built) == len(envs) + 2  # without envs: built here
+
+
 def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert train_cli.main(["--preset", "paper", "--episodes", "5"]) == 2
     assert capsys.readouterr().err.strip().startswith("error: --preset paper fixes")

@@ -54,8 +54,9 @@ def test_the_walk_records_its_launches_and_leaves_other_threads_alone(monkeypatc
 
 def test_a_simulator_built_ahead_compiles_its_step_while_warp_builds_and_runs_the_same(monkeypatch):
     """`build_ahead`: the module build waits here until `rollout` has compiled its step (a
-    rollout that waited for the build first would fail it), `started` comes once both are done,
-    and the episodes are the ones a Simulator that built first gives, to the bit."""
+    rollout that waited for the build first would fail it), `started` comes once both are done
+    and before the first step, and the episodes are the ones a Simulator that built first
+    gives, to the bit."""
     from mjx_dlo import probes, sim
     from mjx_dlo.config import SCENES
 
@@ -72,17 +73,24 @@ def test_a_simulator_built_ahead_compiles_its_step_while_warp_builds_and_runs_th
         assert compiled.wait(timeout=300), "rollout waited for Warp's build before compiling its step"
         return build(*args, **kwargs)
 
+    stepped = []
+
     def compiled_step(self, state):
         step = compile_step(self, state)
         compiled.set()
-        return step
+
+        def recorded(*args):  # counts the steps dispatched
+            stepped.append(None)
+            return step(*args)
+        return recorded
 
     monkeypatch.setattr(sim, "build_warp_modules", build_after_the_compile)
     monkeypatch.setattr(sim.Simulator, "_compiled_step", compiled_step)
     ahead = sim.Simulator(impl="warp", scene=scene, nworld=2, build_ahead=True)
     seen = []
-    out = ahead.rollout(**episodes, started=lambda: seen.append((compiled.is_set(), ahead._warp_build.done())))
-    assert seen == [(True, True)]
+    out = ahead.rollout(**episodes, started=lambda: seen.append((compiled.is_set(), ahead._warp_build.done(),
+                                                                 len(stepped))))
+    assert seen == [(True, True, 0)]  # before the first step: no Warp graph is being captured yet
     for key in ("features", "state", "nodes0"):
         np.testing.assert_array_equal(out[key], built_first[key])
     assert np.abs(out["features"]).max() > 0  # the rod moved
