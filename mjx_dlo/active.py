@@ -680,7 +680,12 @@ def make_envs(config: ActiveConfig, impl: str = "auto", devices=None, eval_episo
     makes their Simulators' Warp arrays, which must not happen beside Warp's graph captures
     (`compare.Beside`'s `setup`), while the rest of `prepare` may."""
     devices = list(devices if devices is not None else jax.devices())
-    return {n: make_env(impl, n // len(devices), config.scene) for n in set(_batches(config, eval_episodes))}
+    return {n: _batch_env(config, impl, devices, n) for n in set(_batches(config, eval_episodes))}
+
+
+def _batch_env(config: ActiveConfig, impl: str, devices: list, envs: int):
+    """The environment of a batch of `envs` over all `devices` (each simulates its share)."""
+    return make_env(impl, envs // len(devices), config.scene)
 
 
 def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int, envs: dict | None = None):
@@ -690,7 +695,7 @@ def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes
         if env is not None:
             return env
         built = (envs or {}).get(n)
-        return built if built is not None else make_env(impl, n // len(devices), config.scene)
+        return built if built is not None else _batch_env(config, impl, devices, n)
     run_envs, side_envs = _batches(config, eval_episodes)
     trainer = Trainer(env_for(run_envs), config, devices)
 

@@ -95,17 +95,18 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
         return write_stages(out, preset, modes_run, active_run, status, active_config.scene, [*invocations, invocation])
 
     prepared, envs = None, None
-    fresh = not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
+    # Only a fresh RL stage is built ahead; one that resumes or is done builds its own or nothing.
+    ahead = compile_ahead and not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
 
     def build() -> None:  # a fresh RL stage's environments (their Warp arrays: `compare.Beside`)
         nonlocal envs
-        if compile_ahead and fresh and env is None:
+        if ahead and env is None:
             envs = active.make_envs(active_config, impl=impl)
 
     def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling
         nonlocal prepared
         up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
-        if compile_ahead and not up and fresh:
+        if ahead and not up:
             prepared = active.prepare(active_config, env=env, impl=impl, envs=envs)
 
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,
