@@ -454,13 +454,18 @@ class Trainer:
         compiled again."""
         return _compile_on_a_thread(self.iteration.lower(learner))
 
-    def compile_collect(self, learner: Learner) -> None:
-        """Lowers `collect` for `learner`'s types and compiles it on a host thread; `episodes`
-        then runs that executable, and `collect` itself is never compiled. The preset starts it
-        while its CNNs train: on one H100 behaviour cloning took 52-69 s, of which the rollout's run
-        is ~17 s (the evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
-        self._rollout_ahead = _compile_on_a_thread(self.collect.lower(
-            *self._collect_args(learner, jax.random.key(0), np.zeros(self.config.envs, np.float32), False)))
+    def collect_example(self, learner: Learner) -> tuple:
+        """Arguments of `collect` like `episodes`' (made on the device), to lower it with."""
+        return self._collect_args(learner, jax.random.key(0), np.zeros(self.config.envs, np.float32), False)
+
+    def compile_collect(self, learner: Learner, example: tuple | None = None) -> None:
+        """Lowers `collect` for `learner`'s types (`example`: `collect_example`'s, made here
+        where not given) and compiles it on a host thread; `episodes` then runs that executable,
+        and `collect` itself is never compiled. The preset starts it while its generation runs:
+        on one H100 behaviour cloning took 52-69 s, of which the rollout's run is ~17 s (the
+        evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
+        example = self.collect_example(learner) if example is None else example
+        self._rollout_ahead = _compile_on_a_thread(self.collect.lower(*example))
 
     def collect_ready(self):
         """`collect`, or the executable `compile_collect` started, once compiled (waits for it)."""
@@ -675,27 +680,41 @@ def _batches(config: ActiveConfig, eval_episodes: int) -> tuple[int, int]:
                                                len(EVAL_POLICIES) * eval_episodes))
 
 
-def make_envs(config: ActiveConfig, impl: str = "auto", devices=None, eval_episodes: int = 100) -> dict:
-    """A fresh run's environments by batch size, for `prepare(..., envs=)`: building them
-    makes their Simulators' Warp arrays, which must not happen beside Warp's graph captures
-    (`compare.Beside`'s `setup`), while the rest of `prepare` may."""
+@dataclasses.dataclass
+class Built:
+    """A fresh run's trainers and placed learner (`build`): the part of `prepare` that runs
+    programs on the device."""
+
+    trainer: Trainer
+    side: Trainer
+    learner: Learner
+    collect_example: tuple
+    """The side batch's `Trainer.collect_example`."""
+    seconds: float
+    """Host time spent building them."""
+
+
+def build(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100) -> Built:
+    """A fresh run's trainers (their environments' Simulators: Warp arrays) and its learner,
+    initialised and placed on the devices (programs run there), for `prepare(..., built=)`:
+    the preset builds them before its generation's first step, because neither may run beside
+    Warp's graph captures (`compare.Beside`), while the rest of `prepare` (tracing and
+    compiling, on the host) may."""
+    t0 = time.time()
     devices = list(devices if devices is not None else jax.devices())
-    return {n: _batch_env(config, impl, devices, n) for n in set(_batches(config, eval_episodes))}
+    trainer, side = _trainers(config, env, impl, devices, eval_episodes)
+    side_trainer = side()
+    learner = trainer.place(trainer.init(jax.random.key(config.seed)))
+    example = side_trainer.collect_example(learner)
+    trainer.iteration  # noqa: B018 (its template's key is made on the device)
+    jax.block_until_ready((learner, example))  # their programs end here, not beside the steps that follow
+    return Built(trainer, side_trainer, learner, example, time.time() - t0)
 
 
-def _batch_env(config: ActiveConfig, impl: str, devices: list, envs: int):
-    """The environment of a batch of `envs` over all `devices` (each simulates its share)."""
-    return make_env(impl, envs // len(devices), config.scene)
-
-
-def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int, envs: dict | None = None):
-    """The run's Trainer and a function making the side batch's (once, when first asked);
-    `envs` (`make_envs`') are taken where they hold a batch's size, else it is built."""
-    def env_for(n: int):
-        if env is not None:
-            return env
-        built = (envs or {}).get(n)
-        return built if built is not None else _batch_env(config, impl, devices, n)
+def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes: int):
+    """The run's Trainer and a function making the side batch's (once, when first asked)."""
+    def env_for(n: int):  # a batch of n envs over all devices, each simulating its share
+        return env if env is not None else make_env(impl, n // len(devices), config.scene)
     run_envs, side_envs = _batches(config, eval_episodes)
     trainer = Trainer(env_for(run_envs), config, devices)
 
@@ -707,23 +726,20 @@ def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes
 
 
 def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100,
-            envs: dict | None = None) -> Prepared:
+            built: Built | None = None) -> Prepared:
     """A fresh run's trainers and learner, with phase 3's step and the side batch's rollout
     compiling on host threads, for `train(..., prepared=)`: the preset calls it on a host
     thread while its generation's physics runs, so that both compiles run beside it instead
-    of in behaviour cloning and after phase 2. `envs`: `make_envs`' (built where no Warp graph
-    is being captured); without them, the environments are built here."""
-    t0 = time.time()
-    devices = list(devices if devices is not None else jax.devices())
-    trainer, side = _trainers(config, env, impl, devices, eval_episodes, envs)
-    side_trainer = side()
-    learner = trainer.place(trainer.init(jax.random.key(config.seed)))
-    seconds = {"setup": time.time() - t0}
+    of in behaviour cloning and after phase 2. `built`: `build`'s (made where no Warp graph is
+    being captured); without it, it is built here."""
+    built = built if built is not None else build(config, env, impl, devices, eval_episodes)
+    trainer, side_trainer, learner = built.trainer, built.side, built.learner
+    seconds = {"setup": built.seconds}
     t0 = time.time()
     iteration = trainer.compile_iteration(learner)
     seconds["compile_iteration"] = time.time() - t0
     t0 = time.time()
-    side_trainer.compile_collect(learner)
+    side_trainer.compile_collect(learner, built.collect_example)
     seconds["compile_rollout"] = time.time() - t0
     return Prepared(trainer, side_trainer, learner, iteration, seconds)
 

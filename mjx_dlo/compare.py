@@ -137,10 +137,12 @@ class Beside:
 
     `setup`, where given, runs before `work`, on a host thread from `begin()` (called before the
     device's work starts, while the host compiles it), and `start` waits for it. It is the part
-    that makes Warp arrays (Simulators): Warp captures each of MuJoCo Warp's FFI calls as a CUDA
-    graph the first times it runs (once per set of buffer addresses, so in the first few steps),
-    with the capturing stream set as the device's stream for every thread, and an array made
-    beside a capture copies into it ("Warp copy error ... invalid argument", one H200)."""
+    that touches the device (Simulators' Warp arrays, programs run), so that `work` only traces
+    and compiles: Warp captures each of MuJoCo Warp's FFI calls as a CUDA graph the first times
+    it runs (once per set of buffer addresses, so in any step that sees new ones) on the stream
+    XLA runs its programs on, with that stream set as the device's stream for every thread. An
+    array made beside a capture copies into it ("Warp copy error ... invalid argument"), and a
+    program run beside one joins it ("capturing stream has unjoined work"; both on one H200)."""
 
     def __init__(self, work: Callable[[], None] | None, threaded: bool = True,
                  setup: Callable[[], None] | None = None):

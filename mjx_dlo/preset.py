@@ -73,10 +73,10 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     kept (default `out/modes/data`); `compile_ahead` is `active.train`'s. `started` (a
     `time.time()`) is when this invocation began, for its wall time (default: now; train.py
     passes its process's start, before the imports). `prepare_during_generation`: a fresh RL
-    stage's environments are built on a host thread while the generation's step compiles, and
-    the rest of it, its two compiles started, on one while the generation's physics runs (the
-    host idles then); False: after the generation, the compiles beside the CNNs (the
-    forty-sixth session's order). Either way the same numbers.
+    stage's trainers and learner are built on a host thread while the generation's step
+    compiles, and its two compiles are traced and started on one while the generation's
+    physics runs (the host idles then); False: after the generation, the compiles beside the
+    CNNs (the forty-sixth session's order). Either way the same numbers.
     """
     from mjx_dlo import active, compare
 
@@ -94,20 +94,20 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
                       "stage_seconds": round(_stage_total(modes_run, active_run) - before, 2)}
         return write_stages(out, preset, modes_run, active_run, status, active_config.scene, [*invocations, invocation])
 
-    prepared, envs = None, None
+    prepared, built = None, None
     # Only a fresh RL stage is built ahead; one that resumes or is done builds its own or nothing.
     ahead = compile_ahead and not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
 
-    def build() -> None:  # a fresh RL stage's environments (their Warp arrays: `compare.Beside`)
-        nonlocal envs
-        if ahead and env is None:
-            envs = active.make_envs(active_config, impl=impl)
+    def build() -> None:  # a fresh RL stage's trainers and learner: what runs on the device (`compare.Beside`)
+        nonlocal built
+        if ahead:
+            built = active.build(active_config, env=env, impl=impl)
 
-    def prepare() -> None:  # a fresh RL stage's pieces, phase 3's step and the side rollout compiling
+    def prepare() -> None:  # the rest, on the host: phase 3's step and the side rollout compiling
         nonlocal prepared
         up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
         if ahead and not up:
-            prepared = active.prepare(active_config, env=env, impl=impl, envs=envs)
+            prepared = active.prepare(active_config, env=env, impl=impl, built=built)
 
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,
                           data_root=data_root, quiet=quiet, scene=active_config.scene,

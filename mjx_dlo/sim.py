@@ -328,7 +328,7 @@ class Simulator:
         or each under its own plan: actions (B, steps, 4), q0 (B, 7), tcp0 (B, 3), pinned (B,).
         `started` is called once the batch's steps are compiled and Warp's modules built, just
         before the first step: from there to the return the host mostly waits on the device.
-        Warp arrays must not be made beside the steps (`compare.Beside`'s `setup` says why).
+        No Warp array may be made and no program run beside the steps (`compare.Beside`'s `setup`).
 
         Returns features (B, steps, 75), state (B, steps, 22), action (B, steps, 4) and the
         tracked nodes' t = 0 positions nodes0 (B, 25, 3); record k

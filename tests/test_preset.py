@@ -8,6 +8,7 @@ test_active's run, so that every compile is one the session's cache already hold
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import subprocess
@@ -15,6 +16,7 @@ import sys
 import threading
 import time
 
+import jax.numpy as jnp
 import pytest
 
 import train as train_cli
@@ -188,20 +190,51 @@ def test_beside_runs_its_setup_from_begin_and_its_work_only_after_the_setup():
     assert order == []
 
 
-def test_prepared_environments_are_the_ones_the_trainers_take(monkeypatch):
-    """`active.make_envs` builds one environment per batch size (the run's, the side batch's)
-    and `prepare(..., envs=)` takes them: nothing is built beside the generation's steps."""
-    built, taken = [], []
+def test_what_touches_the_device_is_built_before_prepare(monkeypatch):
+    """`active.build` makes the trainers (one environment per batch size: the run's, the side
+    batch's), the placed learner and the side rollout's example arguments, their programs ended;
+    `prepare(..., built=)` only traces and compiles: it builds nothing and runs nothing on the
+    device (beside the generation's steps)."""
+    built, taken, placed, lowered = [], [], [], []
+
+    class Trainer:
+        def __init__(self, env, config, devices):
+            taken.append(env)
+
+        def init(self, key):
+            return {"w": jnp.zeros(2)}
+
+        def place(self, learner):
+            placed.append(learner)
+            return learner
+
+        @functools.cached_property
+        def iteration(self):
+            placed.append("iteration")  # its template's key is made on the device
+
+        def collect_example(self, learner):
+            return (learner["w"] + 1,)
+
+        def compile_iteration(self, learner):
+            assert "iteration" in self.__dict__
+            return "iteration"
+
+        def compile_collect(self, learner, example):
+            lowered.append(example)
+
     monkeypatch.setattr(active, "make_env", lambda impl, n, scene: built.append(n) or f"env{n}")
-    monkeypatch.setattr(active, "Trainer", lambda env, config, devices: taken.append(env) or env)
-    envs = active.make_envs(ACTIVE_CONFIG, "jax", devices=["device"], eval_episodes=4)
+    monkeypatch.setattr(active, "Trainer", Trainer)
+    ready = active.build(ACTIVE_CONFIG, impl="jax", devices=["device"], eval_episodes=4)
     run, side = active._batches(ACTIVE_CONFIG, 4)
-    assert sorted(envs) == sorted({run, side}) and sorted(built) == sorted(envs)
-    trainer, side_trainer = active._trainers(ACTIVE_CONFIG, None, "jax", ["device"], 4, envs)
-    assert side_trainer() == f"env{side}" and taken == [f"env{run}", f"env{side}"]
-    assert len(built) == len(envs)  # none more
-    active._trainers(ACTIVE_CONFIG, None, "jax", ["device"], 4)[1]()
-    assert len(built) == len(envs) + 2  # without envs: built here
+    assert sorted(built) == sorted([run, side]) and taken == [f"env{run}", f"env{side}"]
+    assert len(placed) == 2 and ready.collect_example[0].tolist() == [1, 1]
+    for name in ("place", "init", "collect_example"):
+        monkeypatch.setattr(Trainer, name, lambda *a, name=name: pytest.fail(f"{name} in prepare"))
+    monkeypatch.setattr(active, "make_env", lambda *a: pytest.fail("an environment built in prepare"))
+    prepared = active.prepare(ACTIVE_CONFIG, built=ready)
+    assert prepared.trainer is ready.trainer and prepared.side is ready.side and prepared.learner is ready.learner
+    assert prepared.iteration == "iteration" and lowered == [ready.collect_example]
+    assert prepared.seconds["setup"] == ready.seconds
 
 
 def test_a_preset_refuses_its_own_settings_being_changed(capsys):
