@@ -102,9 +102,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compile-ahead", dest="compile_ahead", action="store_false",
                    help="active, preset: compile the training step after behaviour cloning and pretraining, "
                         "not on a host thread while they run")
-    p.add_argument("--prepare-after-generation", dest="prepare_during_generation", action="store_false",
-                   help="preset: build the RL stage and start its compiles after the generation, beside the "
-                        "CNNs, not on a host thread while the generation's physics runs")
+    order = p.add_mutually_exclusive_group()
+    order.add_argument("--prepare-during-generation", dest="prepare_during_generation", action="store_true", default=None,
+                       help="preset: build the RL stage before the generation's first step and start its compiles "
+                            "on a host thread while the generation's physics runs (not yet run to its end on a "
+                            "GPU: README), not after the generation, beside the CNNs")
+    order.add_argument("--prepare-after-generation", dest="prepare_during_generation", action="store_false", default=None,
+                       help="preset: the default order, build the RL stage after the generation and compile it "
+                            "beside the CNNs")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "
                         "many seconds (the preset's, from the process start)")
@@ -161,7 +166,7 @@ def _preset(args) -> dict:
     return run_paper(args.out or f"runs/{preset.name}", preset, _supervised_config(args),
                      _active_config(args, preset.active_episodes), impl=args.impl, time_limit=args.time_limit,
                      quiet=args.quiet, data_root=args.data_root, compile_ahead=args.compile_ahead,
-                     started=mjx_dlo.STARTED, prepare_during_generation=args.prepare_during_generation)
+                     started=mjx_dlo.STARTED, prepare_during_generation=bool(args.prepare_during_generation))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,8 +174,9 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
         if args.generation_envs and not args.preset:
             raise UsageError("--generation-envs is the preset's generation batch; elsewhere --envs is the batch")
-        if not args.prepare_during_generation and not args.preset:
-            raise UsageError("--prepare-after-generation orders the preset's stages; it needs --preset")
+        if args.prepare_during_generation is not None and not args.preset:
+            flag = "during" if args.prepare_during_generation else "after"
+            raise UsageError(f"--prepare-{flag}-generation orders the preset's stages; it needs --preset")
         if args.preset:
             result = _preset(args)
         elif args.task == "active":

@@ -64,7 +64,7 @@ PAPER_ACTIVE = {"eval_mae": 0.0192, "eval_rmse": 0.0252, "episodes": 60_000}
 def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, active_config: active.ActiveConfig,
               impl: str = "auto", time_limit: float | None = None, quiet: bool = False,
               data_root: str | None = None, env=None, compile_ahead: bool = True,
-              started: float | None = None, prepare_during_generation: bool = True) -> dict:
+              started: float | None = None, prepare_during_generation: bool = False) -> dict:
     """Runs (or continues) the whole pipeline in `out`; returns the stages summary.
 
     `time_limit` [s] bounds this invocation: compare-modes always runs to its end (it is
@@ -75,8 +75,10 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     passes its process's start, before the imports). `prepare_during_generation`: a fresh RL
     stage's trainers and learner are built on a host thread while the generation's step
     compiles, and its two compiles are traced and started on one while the generation's
-    physics runs (the host idles then); False: after the generation, the compiles beside the
-    CNNs (the forty-sixth session's order). Either way the same numbers.
+    physics runs (the host idles then; not yet run to its end on a GPU, where two earlier forms
+    of it broke Warp's graph captures: `compare.Beside`); False: after the generation, the
+    compiles beside the CNNs (the forty-sixth session's order, 905 s on one H100). Either way
+    the same numbers.
     """
     from mjx_dlo import active, compare
 

@@ -48,7 +48,7 @@ def test_the_pipeline_runs_in_stages_and_continues(tmp_path, synthetic_data):
         started()
         return generate(*args, **kwargs)
     run = lambda limit: preset.run_paper(out, TINY, MODES_CONFIG, ACTIVE_CONFIG, impl="jax", time_limit=limit,  # noqa: E731
-                                         quiet=True, data_root=root, env=_env())
+                                         quiet=True, data_root=root, env=_env(), prepare_during_generation=True)
     # A call whose time is up after the mode comparison stops before the RL stage, and says so.
     first = run(1e-9)
     assert first["status"] == "paused" and not os.path.exists(os.path.join(out, "active"))
@@ -247,8 +247,14 @@ def test_a_preset_refuses_its_own_settings_being_changed(capsys):
     assert train_cli.main(["--task", "active", "--generation-envs", "512"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--generation-envs is the preset's" in err
-    assert train_cli.main(["--task", "active", "--prepare-after-generation"]) == 2
-    assert capsys.readouterr().err == "error: --prepare-after-generation orders the preset's stages; it needs --preset\n"
+    for order in ("during", "after"):
+        assert train_cli.main(["--task", "active", f"--prepare-{order}-generation"]) == 2
+        assert capsys.readouterr().err == (f"error: --prepare-{order}-generation orders the preset's stages; "
+                                           "it needs --preset\n")
+    assert train_cli.parser().parse_args(["--preset", "paper"]).prepare_during_generation is None  # after: the default
+    assert train_cli.main(["--preset", "paper", "--prepare-during-generation", "--prepare-after-generation"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not allowed with argument --prepare-during-generation" in err
     with pytest.raises(Exception, match="trains 60000 active episodes"):
         preset.run_paper("unused", preset.PRESETS["paper"], MODES_CONFIG, ACTIVE_CONFIG)
 
