@@ -103,12 +103,14 @@ def parser() -> argparse.ArgumentParser:
                    help="active, preset: compile the training step after behaviour cloning and pretraining, "
                         "not on a host thread while they run")
     order = p.add_mutually_exclusive_group()
-    order.add_argument("--prepare-during-generation", dest="prepare_during_generation", action="store_true", default=None,
-                       help="preset: build the RL stage before the generation's first step and start its compiles "
-                            "on a host thread while the generation's physics runs (not yet run to its end on a "
-                            "GPU: README), not after the generation, beside the CNNs")
-    order.add_argument("--prepare-after-generation", dest="prepare_during_generation", action="store_false", default=None,
-                       help="preset: the default order, build the RL stage after the generation and compile it "
+    order.add_argument("--prepare-during-generation", dest="prepare_during_generation", action="store_true",
+                       default=None,
+                       help="preset: build the RL stage before the generation's first step and start its "
+                            "compiles on a host thread while the generation's physics runs (not yet run to its "
+                            "end on a GPU: README), not after the generation, beside the CNNs")
+    order.add_argument("--prepare-after-generation", dest="prepare_during_generation", action="store_false",
+                       default=None,
+                       help="preset: the default order, the RL stage built after the generation and compiled "
                             "beside the CNNs")
     p.add_argument("--time-limit", type=_positive(float),
                    help="active, preset: stop with a checkpoint before an iteration that would end after this "

@@ -461,7 +461,7 @@ class Trainer:
     def compile_collect(self, learner: Learner, example: tuple | None = None) -> None:
         """Lowers `collect` for `learner`'s types (`example`: `collect_example`'s, made here
         where not given) and compiles it on a host thread; `episodes` then runs that executable,
-        and `collect` itself is never compiled. The preset starts it while its generation runs:
+        and `collect` itself is never compiled. The preset starts it before behaviour cloning:
         on one H100 behaviour cloning took 52-69 s, of which the rollout's run is ~17 s (the
         evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
         example = self.collect_example(learner) if example is None else example
@@ -728,9 +728,10 @@ def _trainers(config: ActiveConfig, env, impl: str, devices: list, eval_episodes
 def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, eval_episodes: int = 100,
             built: Built | None = None) -> Prepared:
     """A fresh run's trainers and learner, with phase 3's step and the side batch's rollout
-    compiling on host threads, for `train(..., prepared=)`: the preset calls it on a host
-    thread while its generation's physics runs, so that both compiles run beside it instead
-    of in behaviour cloning and after phase 2. `built`: `build`'s (made where no Warp graph is
+    compiling on host threads, for `train(..., prepared=)`: the preset calls it after its
+    generation (with `--prepare-during-generation`, on a host thread while the generation's
+    physics runs), so that both compiles run beside its CNNs (or its generation) instead of in
+    behaviour cloning and after phase 2. `built`: `build`'s (made where no Warp graph is
     being captured); without it, it is built here."""
     built = built if built is not None else build(config, env, impl, devices, eval_episodes)
     trainer, side_trainer, learner = built.trainer, built.side, built.learner
