@@ -458,13 +458,11 @@ class Trainer:
         """Arguments of `collect` like `episodes`' (made on the device), to lower it with."""
         return self._collect_args(learner, jax.random.key(0), np.zeros(self.config.envs, np.float32), False)
 
-    def compile_collect(self, learner: Learner, example: tuple | None = None) -> None:
-        """Lowers `collect` for `learner`'s types (`example`: `collect_example`'s, made here
-        where not given) and compiles it on a host thread; `episodes` then runs that executable,
-        and `collect` itself is never compiled. The preset starts it before behaviour cloning:
+    def compile_collect(self, example: tuple) -> None:
+        """Lowers `collect` for `example`'s types (`collect_example`'s) and compiles it on a host
+        thread; `episodes` then runs that executable, and `collect` itself is never compiled. The preset starts it before behaviour cloning:
         on one H100 behaviour cloning took 52-69 s, of which the rollout's run is ~17 s (the
         evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
-        example = self.collect_example(learner) if example is None else example
         self._rollout_ahead = _compile_on_a_thread(self.collect.lower(*example))
 
     def collect_ready(self):
@@ -740,7 +738,7 @@ def prepare(config: ActiveConfig, env=None, impl: str = "auto", devices=None, ev
     iteration = trainer.compile_iteration(learner)
     seconds["compile_iteration"] = time.time() - t0
     t0 = time.time()
-    side_trainer.compile_collect(learner, built.collect_example)
+    side_trainer.compile_collect(built.collect_example)
     seconds["compile_rollout"] = time.time() - t0
     return Prepared(trainer, side_trainer, learner, iteration, seconds)
 

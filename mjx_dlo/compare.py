@@ -160,7 +160,7 @@ class Beside:
             return
         if self._setup is not None and self._setup.exception() is not None:  # waits for it
             return  # `finish` raises its error
-        rest = self._rest()
+        work = self.work
         # The device's work may call back into Python (MJX's Warp step does, through FFI), and
         # a callback waits for the GIL that `work`'s tracing holds, by default up to 5 ms.
         interval = sys.getswitchinterval()
@@ -168,31 +168,26 @@ class Beside:
 
         def run() -> None:
             try:
-                rest()
+                self._run(work)
             finally:
                 sys.setswitchinterval(interval)
 
         self._future = on_a_thread(run, "beside")
 
     def finish(self) -> None:
-        rest = self._rest() if self._future is None and self.work is not None else None
-        self.work = None  # never twice
-        if rest is not None:
-            rest()
-        elif self._future is not None:
+        work, self.work = self.work, None  # never twice
+        if self._future is not None:
             self._future.result()
+        elif work is not None:
+            self._run(work)
 
-    def _rest(self) -> Callable[[], None]:
-        """What is left to run: `setup` (waited for where `begin` started it), then `work`."""
-        setup, begun, work = self.setup, self._setup, self.work
-
-        def rest() -> None:
-            if begun is not None:
-                begun.result()
-            elif setup is not None:
-                setup()
-            work()
-        return rest
+    def _run(self, work: Callable[[], None]) -> None:
+        """`setup` (waited for where `begin` started it), then `work`."""
+        if self._setup is not None:
+            self._setup.result()
+        elif self.setup is not None:
+            self.setup()
+        work()
 
 
 def write_summary(out, results, errors, curves, episodes, impl, timings) -> dict:

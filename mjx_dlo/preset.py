@@ -100,15 +100,17 @@ def run_paper(out: str, preset: Preset, modes_config: supervised.TrainConfig, ac
     # Only a fresh RL stage is built ahead; one that resumes or is done builds its own or nothing.
     ahead = compile_ahead and not active.has_checkpoint(active_run) and not _finished(active_run, active_config)
 
+    def wanted() -> bool:  # a fresh RL stage, and time left for it in this invocation
+        return ahead and (time_limit is None or time.time() - started < time_limit)
+
     def build() -> None:  # a fresh RL stage's trainers and learner: what runs on the device (`compare.Beside`)
         nonlocal built
-        if ahead:
+        if wanted():
             built = active.build(active_config, env=env, impl=impl)
 
     def prepare() -> None:  # the rest, on the host: phase 3's step and the side rollout compiling
         nonlocal prepared
-        up = time_limit is not None and time.time() - started >= time_limit  # no RL stage in this invocation
-        if ahead and not up:
+        if wanted():
             prepared = active.prepare(active_config, env=env, impl=impl, built=built)
 
     compare.compare_modes(modes_run, preset.mode_episodes, modes_config, impl=impl, envs=preset.generation_envs,

@@ -219,7 +219,7 @@ def test_what_touches_the_device_is_built_before_prepare(monkeypatch):
             assert "iteration" in self.__dict__
             return "iteration"
 
-        def compile_collect(self, learner, example):
+        def compile_collect(self, example):
             lowered.append(example)
 
     monkeypatch.setattr(active, "make_env", lambda impl, n, scene: built.append(n) or f"env{n}")
