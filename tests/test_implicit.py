@@ -357,3 +357,34 @@ def test_the_tolerance_scene_is_the_fused_scene_with_goal_ones_solver_tolerance(
     assert scene.tolerance == 1e-4 and fused.tolerance == 1e-6
     assert dataclasses.replace(scene, tolerance=fused.tolerance) == fused
     assert scene_identity(scene) != scene_identity(fused)
+
+
+def test_the_48_step_scene_is_the_tolerance_scene_with_a_longer_step():
+    """`--scene implicit_2.08ms_warp_fused_tol1e-4` differs from implicit_2ms_warp_fused_tol1e-4 in
+    the time step alone: 48 whole steps a control interval (so the episodes' records fall where
+    they did), and, like it, MuJoCo Warp's alone; a dataset made in it is another dataset."""
+    from mjx_dlo.config import WARP_ONLY_SCENES, scene_identity
+
+    scene, base = SCENES["implicit_2.08ms_warp_fused_tol1e-4"], SCENES["implicit_2ms_warp_fused_tol1e-4"]
+    assert (scene.substeps, base.substeps) == (48, 50)
+    assert scene.substeps * scene.timestep == pytest.approx(1 / scene.control_hz, rel=1e-12)
+    assert dataclasses.replace(scene, timestep=base.timestep) == base
+    assert {"implicit_2.08ms_warp_fused_tol1e-4", "implicit_2ms_warp_fused_tol1e-4"} <= set(WARP_ONLY_SCENES)
+    assert scene_identity(scene) != scene_identity(base)
+
+
+@pytest.mark.slow  # a 0.25 ms reference episode (~20 s, cached under /tmp) and one at 48 steps
+def test_48_steps_keep_the_worst_episode_within_1_mm_of_the_reference():
+    """The 48-step scene's physics in the C engine (at its float64 tolerance, 1e-6: at 1e-4 the C
+    solve stops much earlier) on the sweep's worst case for it, Mode 1 at E = 1e5 (0.95 mm;
+    benchmarks/results/substeps_cpu_2026-12-24/), against the explicit 0.25 ms reference with the
+    same 8 ms finger contacts: within the 1 mm bound, and no slip beyond the reference's."""
+    from mjx_dlo import timestep
+
+    scene = SCENES["implicit_2.08ms_warp_fused_tol1e-4"]
+    row = timestep.measure(1, 1e5, timestep.Setting(scene.timestep, "implicit", finger_solref=scene.finger_solref),
+                           reference_setting=timestep.Setting(timestep.REFERENCE_DT, "explicit",
+                                                              finger_solref=scene.finger_solref))
+    assert not row["diverged"]
+    assert 0.5 < row["max_mm"] < 1.0, row
+    assert row["slip_mm"] < row["reference_slip_mm"] + 0.5, row
