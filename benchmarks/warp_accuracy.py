@@ -46,8 +46,8 @@ SETTINGS = {
     # A looser tolerance for the default step: its accuracy and whole-episode throughput in MuJoCo Warp.
     "explicit_1ms_tol1e-4": Setting(1e-3, "explicit", tolerance=1e-4),
     "implicit_2.5ms_finger8": Setting(2.5e-3, "implicit", finger_solref=FINGER_8MS),
-    # 48 physics steps a 0.1 s control interval (2.083 ms) in place of 50: the largest step whose
-    # worst episode the C engine keeps within 1 mm (0.95 mm; 47 steps: 0.97, 46: 0.99, 2.5 ms: 1.22).
+    # 48 physics steps a 0.1 s control interval (2.083 ms) in place of 50: the C engine's worst
+    # episode as at 50 steps (0.955 mm against 0.959; 47 steps: 0.971, 46: 0.995, 2.5 ms: 1.225).
     "implicit_48steps_finger8_tol1e-4": Setting(0.1 / 48, "implicit", finger_solref=FINGER_8MS, tolerance=1e-4),
     # The candidate for a 2 ms default (README: a 10 ms table contact smooths the response to E).
     "explicit_0.25ms_finger8_table10": Setting(timestep.REFERENCE_DT, "explicit", finger_solref=FINGER_8MS,

@@ -376,9 +376,10 @@ def test_the_48_step_scene_is_the_tolerance_scene_with_a_longer_step():
 @pytest.mark.slow  # a 0.25 ms reference episode (~20 s, cached under /tmp) and one at 48 steps
 def test_48_steps_keep_the_worst_episode_within_1_mm_of_the_reference():
     """The 48-step scene's physics in the C engine (at its float64 tolerance, 1e-6: at 1e-4 the C
-    solve stops much earlier) on the sweep's worst case for it, Mode 1 at E = 1e5 (0.95 mm;
+    solve stops much earlier) on one of the sweep's worst cases for it, Mode 1 at E = 1e5 (0.952 mm;
     benchmarks/results/substeps_cpu_2026-12-24/), against the explicit 0.25 ms reference with the
-    same 8 ms finger contacts: within the 1 mm bound, and no slip beyond the reference's."""
+    same 8 ms finger contacts: within the 1 mm bound, and slipping at most 0.5 mm more than the
+    reference."""
     from mjx_dlo import timestep
 
     scene = SCENES["implicit_2.08ms_warp_fused_tol1e-4"]
