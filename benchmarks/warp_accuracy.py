@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mjx_dlo import timestep  # noqa: E402
-from mjx_dlo.config import PROBE  # noqa: E402
+from mjx_dlo.config import PROBE, SCENES  # noqa: E402
 from mjx_dlo.timestep import Setting  # noqa: E402
 
 MODES = (1, 2, 3)
@@ -48,7 +48,8 @@ SETTINGS = {
     "implicit_2.5ms_finger8": Setting(2.5e-3, "implicit", finger_solref=FINGER_8MS),
     # 48 physics steps a 0.1 s control interval (2.083 ms) in place of 50: the C engine's worst
     # episode as at 50 steps (0.955 mm against 0.959; 47 steps: 0.971, 46: 0.995, 2.5 ms: 1.225).
-    "implicit_48steps_finger8_tol1e-4": Setting(0.1 / 48, "implicit", finger_solref=FINGER_8MS, tolerance=1e-4),
+    "implicit_48steps_finger8_tol1e-4": Setting(SCENES["implicit_2.08ms_warp_fused_tol1e-4"].timestep, "implicit",
+                                                finger_solref=FINGER_8MS, tolerance=1e-4),
     # The candidate for a 2 ms default (README: a 10 ms table contact smooths the response to E).
     "explicit_0.25ms_finger8_table10": Setting(timestep.REFERENCE_DT, "explicit", finger_solref=FINGER_8MS,
                                                table_solref=TABLE_10MS),

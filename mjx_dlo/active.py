@@ -460,9 +460,10 @@ class Trainer:
 
     def compile_collect(self, example: tuple) -> None:
         """Lowers `collect` for `example`'s types (`collect_example`'s) and compiles it on a host
-        thread; `episodes` then runs that executable, and `collect` itself is never compiled. The preset starts it before behaviour cloning:
-        on one H100 behaviour cloning took 52-69 s, of which the rollout's run is ~17 s (the
-        evaluation's) and the rest mostly compile, this rollout's the likely bulk."""
+        thread; `episodes` then runs that executable, and `collect` itself is never compiled. The
+        preset starts it before behaviour cloning: on one H100 behaviour cloning took 52-69 s, of
+        which the rollout's run is ~17 s (the evaluation's) and the rest mostly compile, this
+        rollout's the likely bulk."""
         self._rollout_ahead = _compile_on_a_thread(self.collect.lower(*example))
 
     def collect_ready(self):

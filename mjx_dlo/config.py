@@ -251,14 +251,14 @@ class Probe:
 CABLE = Cable()
 SCENE = Scene()
 _IMPLICIT_2MS = dataclasses.replace(SCENE, timestep=2e-3, bending_integration="implicit", finger_solref=(0.008, 1.0))
+_FUSED_TOL = dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused", tolerance=1e-4)
 SCENES = {
     "explicit_1ms": SCENE,
     "implicit_2ms": _IMPLICIT_2MS,
     "implicit_2ms_warp": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp"),
     "implicit_2ms_warp_fused": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused"),
-    "implicit_2ms_warp_fused_tol1e-4": dataclasses.replace(_IMPLICIT_2MS, bending_solver="warp_fused", tolerance=1e-4),
-    "implicit_2.08ms_warp_fused_tol1e-4": dataclasses.replace(_IMPLICIT_2MS, timestep=1 / (48 * SCENE.control_hz),
-                                                              bending_solver="warp_fused", tolerance=1e-4),
+    "implicit_2ms_warp_fused_tol1e-4": _FUSED_TOL,
+    "implicit_2.08ms_warp_fused_tol1e-4": dataclasses.replace(_FUSED_TOL, timestep=1 / (48 * SCENE.control_hz)),
 }
 """Named scenes a dataset, a training run or the paper preset can run in (`--scene`).
 explicit_1ms is the scene of everything by default. implicit_2ms takes half the physics steps
