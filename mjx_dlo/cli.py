@@ -125,8 +125,8 @@ SCENE_HELP = ("the physics of every episode: explicit_1ms (the scene of everythi
               "implicit_2ms with its banded solve in one Warp kernel, implicit_2ms_warp_fused with its whole "
               "bending force in one (both for GPUs), implicit_2ms_warp_fused_tol1e-4 that with solver tolerance "
               "1e-4 (MuJoCo Warp only), implicit_2.08ms_warp_fused_tol1e-4 that with 48 steps a control "
-              "interval for 50 (within 1 mm too; MuJoCo Warp only; the preset ran whole in it in 896 s on "
-              "one H100: README)")
+              "interval for 50 (within 1 mm too; MuJoCo Warp only; the scene of the preset's measured GPU "
+              "run: README)")
 """`--scene`'s help wherever a command runs episodes in a named scene (generate, train.py)."""
 
 
