@@ -118,7 +118,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--graph-trace", action="store_true",
                    help="GPU: CUPTI records a CUDA graph's launch as one event, not one per node "
                         "(gpu_enable_cupti_activity_graph_trace): far fewer events where Warp and XLA replay "
-                        "graphs, but a graph's kernels share one scope")
+                        "graphs, but a graph's kernels share one scope. On one H200 (256 envs, MuJoCo Warp, with "
+                        "--host-tracer-level 1) the process segfaulted between the profiler's start and the traced "
+                        "iteration's end")
     p.add_argument("--host-tracer-level", type=int, choices=(0, 1, 2, 3),
                    help="ProfileOptions.host_tracer_level (default the profiler's, 2). On a GPU the split reads "
                         "only the device's events, so a lower level can only drop host events it does not read "
