@@ -34,8 +34,7 @@ def child(name: str) -> None:
     opts.python_tracer_level = 0
     if "level" in cfg:
         opts.host_tracer_level = cfg["level"]
-    adv = {}
-    if jax.devices()[0].platform == "gpu":
+    if jax.devices()[0].platform == "gpu":  # profile_step.py's options, copied: it imports mjx_dlo, hence mujoco
         adv = {"gpu_max_activity_api_events": 1 << 25, "gpu_max_callback_api_events": 1 << 25,
                "gpu_max_annotation_strings": 1 << 22}
         if cfg.get("graph"):
