@@ -48,7 +48,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mjx_dlo.cli import UsageError, _Parser, _positive  # noqa: E402
-from mjx_dlo.config import DEFAULT_SCENE, SCENES  # noqa: E402
+from mjx_dlo.config import DEFAULT_SCENE, GRAPH_MODES, SCENES  # noqa: E402
 from mjx_dlo.errors import InputError  # noqa: E402
 
 
@@ -118,9 +118,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--graph-trace", action="store_true",
                    help="GPU: CUPTI records a CUDA graph's launch as one event, not one per node "
                         "(gpu_enable_cupti_activity_graph_trace): far fewer events where Warp and XLA replay "
-                        "graphs, but a graph's kernels share one scope. On one H200 (256 envs, MuJoCo Warp, with "
-                        "--host-tracer-level 1) the process segfaulted between the profiler's start and the traced "
-                        "iteration's end")
+                        "graphs, but a graph's kernels share one scope. On one H200 (256 envs, MuJoCo Warp) the "
+                        "process segfaulted inside the traced iteration, with --host-tracer-level 1 and with the "
+                        "default level (fifty-fifth and fifty-sixth sessions)")
+    p.add_argument("--graph-mode", choices=GRAPH_MODES,
+                   help="how Warp runs MuJoCo Warp's step (config.GRAPH_MODES; default MJX's, \"warp\" on a GPU: "
+                        "CUDA graphs captured and replayed). \"jax\" with XLA_FLAGS=--xla_gpu_enable_command_buffer= "
+                        "runs the step with no CUDA graph at all, for a trace; its own timed iteration says what that "
+                        "costs")
     p.add_argument("--host-tracer-level", type=int, choices=(0, 1, 2, 3),
                    help="ProfileOptions.host_tracer_level (default the profiler's, 2). On a GPU the split reads "
                         "only the device's events, so a lower level can only drop host events it does not read "
@@ -263,7 +268,7 @@ def run(args, env_for=None) -> dict:
     from mjx_dlo import active, profiling
 
     devices = jax.devices()
-    env_for = env_for or (lambda n: active.make_env(args.impl, n, args.scene))
+    env_for = env_for or (lambda n: active.make_env(args.impl, n, args.scene, args.graph_mode))
 
     ndev = len(devices)
     for what, value in (("--envs", args.envs), *(("--memory-envs", n) for n in batches),
@@ -295,7 +300,9 @@ def run(args, env_for=None) -> dict:
               "environment": getattr(env, "spec", {}), "platform": devices[0].platform,
               "device_kind": devices[0].device_kind, "devices": len(devices), "jax": jax.__version__,
               "episodes_per_update": per_update, "minibatch": minibatch, "buffer": main.config.buffer,
-              "control_steps_per_episode": env.episode_steps, "substeps": getattr(env, "substeps", 1)}
+              "control_steps_per_episode": env.episode_steps, "substeps": getattr(env, "substeps", 1),
+              "graph_mode": getattr(getattr(env, "sim", None), "graph_mode", None),
+              "xla_flags": os.environ.get("XLA_FLAGS", "")}  # which may turn off XLA's command buffers
     path = os.path.join(out, "profile.json")
     if "memory" not in args.stages and os.path.exists(path):  # an earlier memory stage into this --out
         with open(path) as f:
@@ -393,7 +400,8 @@ def run(args, env_for=None) -> dict:
     # The Perfetto file is opt-in: jax writes it by loading the whole exported JSON trace into
     # Python and dumping it again, minutes on millions of kernel events, and the split reads
     # xplane.pb. (On one H100 at 1,024 envs the traced iteration, 20-21 s untraced, ran more
-    # than 73 s under the profiler; with the export, more than ~6.5 min.)
+    # than 73 s under the profiler; with the export, more than ~6.5 min. On one H200 at 256 envs,
+    # 15.2 s untraced, it had not ended after ~340 s.)
     with jax.profiler.trace(trace_dir, create_perfetto_trace=args.perfetto, profiler_options=options):
         learner, metrics, report["traced_iteration_s"] = step(learner)
         say(f"traced iteration: {report['traced_iteration_s']:.3f} s; exporting the trace")  # a run cut short says where

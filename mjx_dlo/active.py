@@ -641,10 +641,10 @@ def _write_history(path: str, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def make_env(impl: str, envs_per_device: int, scene: str = DEFAULT_SCENE):
+def make_env(impl: str, envs_per_device: int, scene: str = DEFAULT_SCENE, graph_mode: str | None = None):
     from mjx_dlo.env import ActiveProbe
 
-    return ActiveProbe(impl=impl, nworld=envs_per_device, scene=SCENES[scene])
+    return ActiveProbe(impl=impl, nworld=envs_per_device, scene=SCENES[scene], graph_mode=graph_mode)
 
 
 def whole_groups(episodes: int, per_update: int) -> int:

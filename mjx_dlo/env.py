@@ -53,8 +53,10 @@ def policy_action(physical: np.ndarray) -> np.ndarray:
 
 class ActiveProbe(Env):
     def __init__(self, impl: str = "auto", nworld: int | None = None, cable: Cable = CABLE, scene: Scene = SCENE,
-                 panda: Panda = PANDA, probe: Probe = PROBE):
-        self.sim = Simulator(impl=impl, cable=cable, scene=scene, panda=panda, probe=probe, nworld=nworld)
+                 panda: Panda = PANDA, probe: Probe = PROBE, graph_mode: str | None = None):
+        """`graph_mode`: how Warp runs MuJoCo Warp's step (`Simulator`'s; None: MJX's default)."""
+        self.sim = Simulator(impl=impl, cable=cable, scene=scene, panda=panda, probe=probe, nworld=nworld,
+                             graph_mode=graph_mode)
         start = probes.plan(2, cable, scene, probe)  # Mode 2's start: above the midpoint, free ends
         self._q0, self._tcp0 = jnp.asarray(start["q0"]), jnp.asarray(start["tcp0"])
         self._script = start["actions"][:-1]  # the last row starts no interval

@@ -162,6 +162,7 @@ def _profile_step():
     ["--envs", "4", "--out", "{tmp}/file/sub"],
     ["--envs", "4", "--memory-envs", "4,x", "--out", "{tmp}"],
     ["--envs", "4", "--stages", "memory,profile", "--out", "{tmp}"],
+    ["--envs", "4", "--graph-mode", "cuda", "--out", "{tmp}"],
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv):
     (tmp_path / "file").write_text("not a directory")
@@ -219,6 +220,7 @@ def test_trace_stage_splits_a_traced_iteration_by_scope(tmp_path):
     assert trace["categories"]["physics"]["seconds"] > 0 and trace["categories"]["ppo_update"]["seconds"] > 0
     assert report["trace_export_s"] >= 0 and len(report["iteration_seconds"]) == 1
     assert report["trace_options"] == {"host_tracer_level": 2, "advanced_configuration": {}}  # the defaults on a CPU
+    assert report["graph_mode"] is None and report["xla_flags"] == os.environ.get("XLA_FLAGS", "")
     files = [f for _, _, fs in os.walk(tmp_path / "trace") for f in fs]
     assert not any(f.startswith("perfetto") for f in files), files
     assert "% of op time" in step.markdown(report)
@@ -230,3 +232,27 @@ def test_trace_stage_splits_a_traced_iteration_by_scope(tmp_path):
     assert again["events"] == trace["events"] and again["categories"] == trace["categories"]
     assert step.main(["--envs", "8", "--stages", "split", "--out", str(tmp_path / "empty")]) == 2
     assert step.main(["--envs", "8", "--stages", "split,time", "--out", str(tmp_path)]) == 2
+
+
+def test_the_graph_mode_reaches_the_simulator_of_the_traced_env(monkeypatch):
+    """`--graph-mode` goes `make_env` -> `ActiveProbe` -> `Simulator` (whose own test checks it
+    reaches MuJoCo Warp), and the default leaves MJX's choice."""
+    from mjx_dlo import active, env
+
+    seen = []
+
+    class Built(Exception):
+        pass
+
+    def simulator(**kwargs):
+        seen.append(kwargs["graph_mode"])
+        raise Built
+
+    monkeypatch.setattr(env, "Simulator", simulator)
+    for mode in ("jax", None):
+        with pytest.raises(Built):
+            active.make_env("warp", 2, graph_mode=mode)
+    with pytest.raises(Built):
+        active.make_env("warp", 2)
+    assert seen == ["jax", None, None]
+    assert _profile_step().parser().parse_args(["--envs", "4", "--out", "x", "--graph-mode", "jax"]).graph_mode == "jax"
