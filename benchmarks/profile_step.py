@@ -124,8 +124,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--graph-mode", choices=GRAPH_MODES,
                    help="how Warp runs MuJoCo Warp's step (config.GRAPH_MODES; default MJX's, \"warp\" on a GPU: "
                         "CUDA graphs captured and replayed). \"jax\" with XLA_FLAGS=--xla_gpu_enable_command_buffer= "
-                        "runs the step with no CUDA graph at all, for a trace; its own timed iteration says what that "
-                        "costs")
+                        "should run the step with no CUDA graph, for a trace (not yet run on a GPU; \"none\" ran on an "
+                        "H100 at 0.67x); the untraced iteration says what it costs")
     p.add_argument("--host-tracer-level", type=int, choices=(0, 1, 2, 3),
                    help="ProfileOptions.host_tracer_level (default the profiler's, 2). On a GPU the split reads "
                         "only the device's events, so a lower level can only drop host events it does not read "
