@@ -296,12 +296,13 @@ def run(args, env_for=None) -> dict:
 
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     main = trainer(args.envs)
-    report = {"envs": args.envs, "impl": getattr(getattr(env, "sim", None), "impl", None) or args.impl,
+    sim = getattr(env, "sim", None)  # a surrogate environment has none
+    report = {"envs": args.envs, "impl": getattr(sim, "impl", None) or args.impl,
               "environment": getattr(env, "spec", {}), "platform": devices[0].platform,
               "device_kind": devices[0].device_kind, "devices": len(devices), "jax": jax.__version__,
               "episodes_per_update": per_update, "minibatch": minibatch, "buffer": main.config.buffer,
               "control_steps_per_episode": env.episode_steps, "substeps": getattr(env, "substeps", 1),
-              "graph_mode": getattr(getattr(env, "sim", None), "graph_mode", None),
+              "graph_mode": getattr(sim, "graph_mode", None),
               "xla_flags": os.environ.get("XLA_FLAGS", "")}  # which may turn off XLA's command buffers
     path = os.path.join(out, "profile.json")
     if "memory" not in args.stages and os.path.exists(path):  # an earlier memory stage into this --out
