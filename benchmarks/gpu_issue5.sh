@@ -32,6 +32,10 @@
 #                                                       the card's memory and physics throughput per Warp graph
 #                                                       mode (default warp,none), each in its own process with
 #                                                       JAX's pool on demand (implicit_2ms, warp_fused, 1e-4)
+#   [MEMORY_ENVS=256,4096,16384,65536] bash benchmarks/gpu_issue5.sh memory ENVS
+#                                                       XLA's memory analysis of the training step per batch
+#                                                       (48-step scene), then its parts run at ENVS with the
+#                                                       card's memory sampled (nvidia-smi)
 #   bash benchmarks/gpu_issue5.sh accuracy [SETTINGS] [BENCH_ENVS] [NJMAX]
 #                                                       benchmarks/warp_accuracy.py run (resumes)
 # Results go to $ROOT (default /tmp/issue5) and are copied to $OUT/issue5.tgz at the end, even
@@ -154,6 +158,26 @@ case "$1" in
       kill "$smi"; wait "$smi" 2>/dev/null
       echo "$m: nvidia-smi peak $(sort -n "$root/smi_$2_$m.txt" | tail -1) MiB at $2 envs"
     done ;;
+  memory)
+    # Item 3's memory per env: XLA's memory analysis of the training step compiled at each of
+    # MEMORY_ENVS (abstract inputs: nothing of the step is allocated, though each batch's
+    # environment is built), in the 48-step scene, with a fit to the largest batch; then the step's
+    # parts run at ENVS with nvidia-smi sampled every 0.2 s and JAX's pool on demand, so that the
+    # card's use, MuJoCo Warp's allocations (outside XLA's analysis) included, is measured too.
+    export XLA_PYTHON_CLIENT_PREALLOCATE=false
+    start=$(date +%s); scene=${SCENE:-implicit_2.08ms_warp_fused_tol1e-4}
+    timeout "$((limit * 45 / 100))" python3 benchmarks/profile_step.py --envs 256 --impl warp --scene "$scene" \
+      --stages memory --memory-envs "${MEMORY_ENVS:-256,4096,16384,65536}" --out "$root/memory" 2>&1 \
+      | grep -v -e "iterations limit" -e "^Module" | tail -12 | cut -c1-600
+    rc=${PIPESTATUS[0]}
+    nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 > "$root/smi_parts_$2.txt" &
+    smi=$!
+    timeout "$((limit - ($(date +%s) - start)))" python3 benchmarks/profile_step.py --envs "$2" --impl warp \
+      --scene "$scene" --stages parts --out "$root/parts_$2" 2>&1 \
+      | grep -v -e "iterations limit" -e "^Module" | tail -30 | cut -c1-600
+    rc=$((rc | PIPESTATUS[0]))
+    kill "$smi"; wait "$smi" 2>/dev/null
+    echo "parts: nvidia-smi peak $(sort -n "$root/smi_parts_$2.txt" | tail -1) MiB at $2 envs" ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
       ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20

@@ -421,13 +421,15 @@ def time_parts(trainer, seed: int, say, save, report: dict, which: tuple[str, ..
     estimator learning (replay and its minibatch steps) and PPO learning (every update
     of the iteration, observation statistics). Results land in report["parts"] as they come.
     The parts after the rollout read its episodes: without the rollout they get zeros of its
-    shapes (every episode valid), and scoring runs, untimed, when a learning part needs it."""
+    shapes (every episode valid), and scoring runs, untimed, when a learning part needs it.
+    On a GPU each row ends with the device's memory after the part (`cli.device_memory`)."""
     import jax
     import jax.numpy as jnp
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
     from mjx_dlo.active import AXIS
+    from mjx_dlo.cli import device_memory
 
     learner = trainer.place(trainer.init(jax.random.key(seed)))
     spec = trainer._spec(learner)
@@ -463,6 +465,7 @@ def time_parts(trainer, seed: int, say, save, report: dict, which: tuple[str, ..
             t0 = time.perf_counter()
             out = jax.block_until_ready(compiled(*args))
             row[run] = time.perf_counter() - t0
+        row.update(device_memory())  # peaks so far, this part's included: what nvidia-smi cannot split
         if name == "rollout":
             parts["ep"] = out
         elif name == "score":
