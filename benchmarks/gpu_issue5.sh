@@ -42,6 +42,13 @@
 # after a timeout.
 source "$(dirname "$0")/gpu_env.sh" /tmp/issue5
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+# The card's used memory (MiB) sampled every 0.2 s into FILE while a stage runs; smi_stop LABEL
+# ENVS ends it and prints the peak.
+smi_start() { smi_file=$1; nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 > "$1" & smi=$!; }
+smi_stop() {
+  kill "$smi"; wait "$smi" 2>/dev/null
+  echo "$1: nvidia-smi peak $(sort -n "$smi_file" | tail -1) MiB at $2 envs"
+}
 case "$1" in
   parts|graphs)
     # XLA reads a flag string that does not start with "--" as a file name: no blank one.
@@ -148,15 +155,13 @@ case "$1" in
     # bench line has JAX's peak, Warp's pool's peak and the graphs captured (cli.device_memory).
     rc=0; modes=(${3//,/ }); modes=(${modes[@]:-warp none})
     for m in "${modes[@]}"; do
-      nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 > "$root/smi_$2_$m.txt" &
-      smi=$!
+      smi_start "$root/smi_$2_$m.txt"
       XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "$((limit / ${#modes[@]}))" python3 -m mjx_dlo bench --impl warp \
         --scene implicit_2ms --bending-solver warp_fused --tolerance 1e-4 --envs "$2" --seconds "${BENCH_SECONDS:-1}" \
         --graph-mode "$m" --out "$root/graph_mode.jsonl" 2>&1 | grep -v -e "iterations limit" -e "^Module" | tail -1 \
         | cut -c1-1500
       rc=$((rc | PIPESTATUS[0]))
-      kill "$smi"; wait "$smi" 2>/dev/null
-      echo "$m: nvidia-smi peak $(sort -n "$root/smi_$2_$m.txt" | tail -1) MiB at $2 envs"
+      smi_stop "$m" "$2"
     done ;;
   memory)
     # Item 3's memory per env: XLA's memory analysis of the training step compiled at each of
@@ -166,18 +171,18 @@ case "$1" in
     # card's use, MuJoCo Warp's allocations (outside XLA's analysis) included, is measured too.
     export XLA_PYTHON_CLIENT_PREALLOCATE=false
     start=$(date +%s); scene=${SCENE:-implicit_2.08ms_warp_fused_tol1e-4}
-    timeout "$((limit * 45 / 100))" python3 benchmarks/profile_step.py --envs 256 --impl warp --scene "$scene" \
-      --stages memory --memory-envs "${MEMORY_ENVS:-256,4096,16384,65536}" --out "$root/memory" 2>&1 \
+    batches=${MEMORY_ENVS:-256,4096,16384,65536}
+    # --envs: the sweep's first batch, so that no environment is built outside the sweep
+    timeout "$((limit * 45 / 100))" python3 benchmarks/profile_step.py --envs "${batches%%,*}" --impl warp \
+      --scene "$scene" --stages memory --memory-envs "$batches" --out "$root/memory" 2>&1 \
       | grep -v -e "iterations limit" -e "^Module" | tail -12 | cut -c1-600
     rc=${PIPESTATUS[0]}
-    nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 > "$root/smi_parts_$2.txt" &
-    smi=$!
+    smi_start "$root/smi_parts_$2.txt"
     timeout "$((limit - ($(date +%s) - start)))" python3 benchmarks/profile_step.py --envs "$2" --impl warp \
       --scene "$scene" --stages parts --out "$root/parts_$2" 2>&1 \
       | grep -v -e "iterations limit" -e "^Module" | tail -30 | cut -c1-600
     rc=$((rc | PIPESTATUS[0]))
-    kill "$smi"; wait "$smi" 2>/dev/null
-    echo "parts: nvidia-smi peak $(sort -n "$root/smi_parts_$2.txt" | tail -1) MiB at $2 envs" ;;
+    smi_stop parts "$2" ;;
   accuracy)
     timeout "$limit" python3 benchmarks/warp_accuracy.py run "$root/accuracy" ${2:+--settings "$2"} \
       ${3:+--bench-envs "$3"} ${4:+--njmax "$4"} 2>&1 | tee -a "$root/accuracy.log" | grep -v "iterations limit" | tail -20
